@@ -1,0 +1,37 @@
+# Two commands do the whole set-up (README, Quick start):
+#   make study   the paper's six runs through the ROS 2 graph, bags and report in $(STUDY_OUT)
+#   make test    the test suite (what .ci/run runs)
+# Both create or refresh .venv from the pinned requirements; a second call installs nothing.
+
+PYTHON ?= python3
+VENV := .venv
+VPY := $(VENV)/bin/python
+STAMP := $(VENV)/.smartbeam-installed
+STUDY ?= paper
+STUDY_OUT ?= bags/study
+STUDY_ARGS ?=
+
+# Discovery stays on loopback for everything started from here (see README, multi-host use).
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+
+.PHONY: venv test study bench clean-venv
+
+venv: $(STAMP)
+
+$(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml
+	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
+	$(VPY) -m pip install --disable-pip-version-check -q -r requirements.txt -c constraints.txt
+	$(VPY) -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .
+	touch $(STAMP)
+
+test: $(STAMP)
+	$(VPY) -m pytest -q test
+
+study: $(STAMP)
+	$(VENV)/bin/smartbeam study --study $(STUDY) --out $(STUDY_OUT) $(STUDY_ARGS)
+
+bench: $(STAMP)
+	$(VENV)/bin/smartbeam bench
+
+clean-venv:
+	rm -rf $(VENV)
