@@ -20,18 +20,18 @@ venv: $(STAMP)
 
 $(STAMP): requirements.txt constraints.txt setup.py setup.cfg package.xml
 	test -x $(VPY) || $(PYTHON) -m venv $(VENV)
-	$(VPY) -m pip install --disable-pip-version-check -q -r requirements.txt -c constraints.txt
-	$(VPY) -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .
+	$(VPY) -m pip install --disable-pip-version-check -q -r requirements.txt -c constraints.txt > $(VENV)/install.log 2>&1 || (tail -20 $(VENV)/install.log; exit 1)
+	$(VPY) -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e . >> $(VENV)/install.log 2>&1 || (tail -20 $(VENV)/install.log; exit 1)
 	touch $(STAMP)
 
 test: $(STAMP)
 	$(VPY) -m pytest -q test
 
 study: $(STAMP)
-	$(VENV)/bin/smartbeam study --study $(STUDY) --out $(STUDY_OUT) $(STUDY_ARGS)
+	$(VPY) -m smartbeam_ros.cli study --study $(STUDY) --out $(STUDY_OUT) $(STUDY_ARGS)
 
 bench: $(STAMP)
-	$(VENV)/bin/smartbeam bench
+	$(VPY) -m smartbeam_ros.cli bench
 
 clean-venv:
 	rm -rf $(VENV)
