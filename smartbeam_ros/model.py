@@ -26,6 +26,7 @@ BOUNDARY_CONDITIONS = ('simply_supported', 'cantilever', 'clamped_clamped')
 LOAD_DISTRIBUTIONS = ('linear', 'uniform', 'point')
 BONDING_MODELS = ('ideal', 'pin_force')
 PATCH_ROLES = ('pair', 'actuator', 'sensor')
+DAMPING_MODELS = ('coefficients', 'ratios')
 
 _POS = dict(low=0.0, low_open=True)
 
@@ -40,13 +41,16 @@ MODEL_PARAMS = spec_table([
     ParamSpec('beam.num_modes', 2, 'int', 'Number of Galerkin modes N', low=1, high=40),
     ParamSpec('beam.mass_normalized', True, 'bool',
               'Mass-normalised modes (m_i = 1); false uses the classical shapes (sin for simply supported)'),
+    ParamSpec('beam.damping_model', 'coefficients', 'string',
+              'coefficients: zeta_i from the physical c_i (beam.damping_coefficients); '
+              'ratios: zeta_i from beam.damping_ratios', choices=DAMPING_MODELS),
     ParamSpec('beam.damping_coefficients', [0.0068, 0.028], 'double_array',
               'Physical modal damping c_i of the un-normalised modes (paper Table 1); '
               'zeta_i = c_i / (2 m_i omega_i). Modes beyond the list use beam.default_damping_ratio',
-              'N s/m', low=0.0),
-    ParamSpec('beam.damping_ratios', [], 'double_array',
-              'Damping ratio per mode (1 value or N); when given it replaces beam.damping_coefficients',
-              '', low=0.0, high=1.0),
+              'N s/m', low=0.0, min_len=1),
+    ParamSpec('beam.damping_ratios', [0.0025], 'double_array',
+              'Damping ratio per mode (1 value for all modes, or N) when beam.damping_model is ratios',
+              '', low=0.0, high=1.0, min_len=1),
     ParamSpec('beam.default_damping_ratio', 0.0025, 'double',
               'Damping ratio of modes without a given c_i', '', low=0.0, high=1.0),
     ParamSpec('piezo.centers', [0.09, 0.21], 'double_array',
@@ -62,9 +66,9 @@ MODEL_PARAMS = spec_table([
     ParamSpec('piezo.bonding', 'ideal', 'string',
               'Actuator moment model: ideal bonding D = -E_p d31 w_p (t_b + t_p)/2, '
               'or pin_force D psi/(psi + 4)', choices=BONDING_MODELS),
-    ParamSpec('piezo.roles', [], 'string_array',
-              'Role of each patch (pair = collocated actuator and sensor); empty: every patch is a pair',
-              choices=PATCH_ROLES),
+    ParamSpec('piezo.roles', ['pair'], 'string_array',
+              'Role of each patch (pair = collocated actuator and sensor, actuator, sensor); '
+              'one value applies to every patch', choices=PATCH_ROLES, min_len=1),
     ParamSpec('load.distribution', 'linear', 'string',
               'Spatial distribution of the disturbance: linear f = h y0 x / l_b (paper Eq. 39), '
               'uniform f = h y0, or a point force h at load.point_position',
@@ -145,7 +149,7 @@ class BeamModel:
     def _damping_ratios(self, p) -> np.ndarray:
         N = self.n_modes
         ratios = p['beam.damping_ratios']
-        if ratios:
+        if p['beam.damping_model'] == 'ratios':
             if len(ratios) not in (1, N):
                 raise ConfigError(f'{self._src()}parameter beam.damping_ratios = {ratios!r} is invalid; '
                                   f'allowed: 1 value or one per mode ({N})')
@@ -162,10 +166,12 @@ class BeamModel:
     def _patches(self, p) -> list[Patch]:
         L, lp = self.length, p['piezo.length']
         centers = p['piezo.centers']
-        roles = p['piezo.roles'] or ['pair'] * len(centers)
+        roles = p['piezo.roles']
+        if len(roles) == 1:
+            roles = roles * len(centers)
         if len(roles) != len(centers):
-            raise ConfigError(f'{self._src()}parameter piezo.roles = {roles!r} is invalid; '
-                              f'allowed: one role per patch ({len(centers)}) or empty')
+            raise ConfigError(f'{self._src()}parameter piezo.roles = {p["piezo.roles"]!r} is invalid; '
+                              f'allowed: one role for all patches or one per patch ({len(centers)})')
         patches = []
         for xc, role in zip(centers, roles):
             x1, x2 = xc - lp / 2.0, xc + lp / 2.0

@@ -1,0 +1,349 @@
+"""Bag analysis: metrics, a table and figures from recorded runs.
+
+Each bag is read through ``bag.BagReader`` (imported lazily: this module
+itself has no ROS import). Its stored run configuration (RunConfig.to_dict)
+gives the controller, the disturbance description, the voltage limit, the
+sample rate, the mode and the plant parameters; the metrics come from
+``metrics.compute_metrics``, the same function ``smartbeam simulate`` uses.
+
+Time base (docs/architecture.md): in ``simulation`` and ``lockstep`` bags no
+message is lost, so message k of a per-sample topic is sample k at
+t_k = sample_time_ns(k, rate) * 1e-9, exactly the simulation's time; in
+``realtime`` bags (or without a run configuration) t is the log time since the
+first modal-state message, and the actuator voltage is the last command
+received at or before each plant sample (the plant's zero-order hold).
+
+Problems are one line each and name the bag. Fatal ones (not a bag, corrupted,
+no expected topics, empty) drop that bag; warnings (truncated, no run
+configuration, ...) keep it. Analysis of the other bags always goes on.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import re
+from dataclasses import dataclass, field
+from typing import Any, Iterable
+
+import numpy as np
+
+from . import topics
+
+METRIC_COLUMNS = (
+    ('q_peak', 'q peak'), ('q_rms', 'q RMS'), ('settling_time_s', 'settling (s)'),
+    ('steady_state_amplitude', 'steady amp.'), ('v_peak', 'v peak (V)'), ('v_rms', 'v RMS (V)'),
+    ('voltage_limit_fraction', 'at limit'),
+)
+INDEXED_MODES = ('simulation', 'lockstep')
+
+
+@dataclass
+class Problem:
+    bag: str
+    message: str   # one line, names the file
+    fatal: bool
+
+    def line(self) -> str:
+        return ('error: ' if self.fatal else 'warning: ') + self.message
+
+    def to_dict(self) -> dict:
+        return {'bag': self.bag, 'severity': 'error' if self.fatal else 'warning',
+                'message': self.message}
+
+
+@dataclass
+class Run:
+    bag: str
+    controller: str
+    disturbance: str
+    metrics: dict
+    truncated: bool
+    mode: str | None
+    sample_rate: float | None
+    time_base: str
+    t: np.ndarray = field(repr=False)
+    q: np.ndarray = field(repr=False)
+    v_a: np.ndarray = field(repr=False)
+    config: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def samples(self) -> int:
+        return len(self.t)
+
+    def to_dict(self) -> dict:
+        return {'bag': self.bag, 'controller': self.controller, 'disturbance': self.disturbance,
+                'metrics': _jsonable(self.metrics), 'truncated': self.truncated, 'mode': self.mode,
+                'sample_rate': self.sample_rate, 'samples': self.samples, 'time_base': self.time_base}
+
+
+@dataclass
+class Analysis:
+    runs: list[Run] = field(default_factory=list)
+    problems: list[Problem] = field(default_factory=list)
+    outputs: list[str] = field(default_factory=list)
+
+    @property
+    def fatal(self) -> bool:
+        """Some bag (or the output) was unusable: the CLI exits 2."""
+        return any(p.fatal for p in self.problems)
+
+    @property
+    def exit_code(self) -> int:
+        return 2 if self.fatal else 0
+
+    def to_dict(self) -> dict:
+        return {'runs': [r.to_dict() for r in self.runs],
+                'problems': [p.to_dict() for p in self.problems],
+                'outputs': list(self.outputs)}
+
+
+class _Unusable(Exception):
+    """A bag that cannot be analysed (message: one line naming it)."""
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        return float(obj) if math.isfinite(obj) else None  # strict JSON has no NaN
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
+# ------------------------------------------------------------- one bag
+def _rate(cfg: dict) -> float | None:
+    rate = cfg.get('sample_rate', cfg.get('rate'))
+    if isinstance(rate, (int, float)) and not isinstance(rate, bool) and math.isfinite(rate) and rate > 0:
+        return float(rate)
+    return None
+
+
+def _indexed_times(n: int, rate: float) -> np.ndarray:
+    from .simulation import sample_time_ns
+    return np.array([sample_time_ns(k, rate) for k in range(n)], dtype=np.int64) * 1e-9
+
+
+def _disturbance(cfg: dict, reader, t0_ns: int, path: str, warn) -> dict:
+    info = cfg.get('disturbance_info')
+    if not isinstance(info, dict) and isinstance(cfg.get('disturbance'), dict):
+        info = cfg['disturbance']
+    if isinstance(info, dict) and 'kind' in info:
+        return info
+    # No description stored: take the disturbance's extent from its recording.
+    if topics.DISTURBANCE in reader.topics and reader.message_counts.get(topics.DISTURBANCE):
+        t_ns, h = reader.arrays(topics.DISTURBANCE)
+        active = np.flatnonzero(np.any(h != 0.0, axis=1)) if h.size else np.array([], dtype=int)
+        if active.size:
+            t = (t_ns - t0_ns) * 1e-9
+            dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.0
+            start, end = float(t[active[0]]), float(t[active[-1]] + dt)
+            warn(f'{path}: no disturbance description in the run configuration; taking '
+                 f'start {start:g} s and end {end:g} s from {topics.DISTURBANCE}')
+            return {'kind': 'unknown', 'start': start, 'end_time': end, 'period': None}
+    warn(f'{path}: no disturbance description in the run configuration; assuming none')
+    return {'kind': 'none', 'start': 0.0, 'end_time': 0.0, 'period': None}
+
+
+def load_run(path: str, problems: list[Problem]) -> Run:
+    """Read one bag into a Run; raises _Unusable or bag.BagError; appends warnings."""
+    from .bag import BagReader
+    from .metrics import compute_metrics
+
+    def warn(message: str) -> None:
+        problems.append(Problem(path, message, False))
+
+    reader = BagReader(path)
+    for w in reader.warnings:
+        warn(w)
+    have = ', '.join(sorted(reader.topics)) or 'none'
+    if not any(reader.message_counts.values()):
+        raise _Unusable(f'{path}: empty bag (no messages{"; truncated before the first chunk" if reader.truncated else ""})')
+    for topic in (topics.MODAL_STATE, topics.ACTUATOR):
+        if topic not in reader.topics:
+            raise _Unusable(f'{path}: no {topic} topic, so not a smartbeam run (topics: {have})')
+        if not reader.message_counts.get(topic):
+            raise _Unusable(f'{path}: no messages on {topic}')
+    cfg = reader.metadata
+    if not cfg:
+        warn(f'{path}: no run configuration stored; controller and disturbance unknown, '
+             'time from log time')
+
+    q_ns, X = reader.arrays(topics.MODAL_STATE)
+    dims = reader.dims(topics.MODAL_STATE)
+    n_modes = dims[1][1] if len(dims) == 2 else X.shape[1] // 2
+    if X.shape[1] != 2 * n_modes or n_modes < 1:
+        raise _Unusable(f'{path}: {topics.MODAL_STATE} has {X.shape[1]} values per message, '
+                        f'expected q and qdot of {n_modes} modes')
+    va_ns, VA = reader.arrays(topics.ACTUATOR)
+
+    mode, rate = cfg.get('mode'), _rate(cfg)
+    if mode in INDEXED_MODES and rate:
+        n = min(len(X), len(VA))
+        if len(X) != len(VA) and not reader.truncated:
+            warn(f'{path}: {len(X)} modal-state but {len(VA)} actuator messages in a {mode} '
+                 f'bag; using the first {n}')
+        t = _indexed_times(n, rate)
+        q, v_a = X[:n, :n_modes], VA[:n]
+        time_base = 'sample index k -> t_k'
+    else:
+        if mode in INDEXED_MODES:
+            warn(f'{path}: {mode} bag without a valid sample_rate; using log time')
+        t = (q_ns - q_ns[0]) * 1e-9
+        q = X[:, :n_modes]
+        # The plant holds the last command it received: zero-order hold on its samples.
+        idx = np.searchsorted(va_ns, q_ns, side='right') - 1
+        v_a = np.where((idx >= 0)[:, None], VA[np.clip(idx, 0, None)], 0.0)
+        time_base = 'log time'
+
+    dist = _disturbance(cfg, reader, int(q_ns[0]), path, warn)
+    vlim = cfg.get('voltage_limit')
+    vlim = float(vlim) if isinstance(vlim, (int, float)) and not isinstance(vlim, bool) else None
+    try:
+        metrics = compute_metrics(t, q, v_a, dist, vlim)
+    except (ValueError, TypeError, KeyError) as exc:
+        raise _Unusable(f'{path}: metrics cannot be computed ({exc})') from None
+    controller = cfg.get('controller')
+    disturbance = cfg.get('disturbance') if isinstance(cfg.get('disturbance'), str) else dist.get('kind')
+    return Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
+               metrics=metrics, truncated=reader.truncated, mode=mode, sample_rate=rate,
+               time_base=time_base, t=t, q=q, v_a=v_a, config=cfg)
+
+
+# ------------------------------------------------------------- many bags
+def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
+                 frf_x: float | None = None) -> Analysis:
+    """Analyse every bag; with ``out_dir`` write metrics.md, metrics.json and the figures.
+
+    ``frf_x`` is the position (m) of the frequency response, default 0.3 L.
+    Never raises for bad bags: they become Problems (see Analysis.fatal).
+    """
+    from .bag import BagError
+
+    result = Analysis()
+    for path in paths:
+        path = str(path)
+        try:
+            result.runs.append(load_run(path, result.problems))
+        except (BagError, _Unusable) as exc:
+            result.problems.append(Problem(path, _one_line(exc), True))
+        except Exception as exc:  # noqa: BLE001 - one bad bag must not stop the others
+            result.problems.append(Problem(path, f'{path}: cannot be analysed '
+                                                 f'({exc.__class__.__name__}: {_one_line(exc)})', True))
+    if out_dir is not None:
+        try:
+            write_outputs(result, out_dir, frf_x)
+        except OSError as exc:
+            result.problems.append(Problem(out_dir, f'{out_dir}: cannot write the analysis '
+                                                    f'({exc.strerror or exc})', True))
+    return result
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else exc.__class__.__name__
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return '-'
+    if isinstance(value, (list, tuple)):
+        return ', '.join(_fmt(v) for v in value)
+    if isinstance(value, float):
+        return f'{value:.3g}' if math.isfinite(value) else str(value)
+    return str(value)
+
+
+def markdown_table(runs: Iterable[Run]) -> str:
+    """One row per run; per-mode and per-actuator metrics as comma-separated lists."""
+    head = ['bag', 'controller', 'disturbance'] + [label for _, label in METRIC_COLUMNS] + ['truncated']
+    lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
+    for r in runs:
+        cells = [os.path.basename(os.path.normpath(r.bag)), r.controller, r.disturbance]
+        cells += [_fmt(r.metrics.get(key)) for key, _ in METRIC_COLUMNS]
+        cells.append('yes' if r.truncated else 'no')
+        lines.append('| ' + ' | '.join(cells) + ' |')
+    return '\n'.join(lines) + '\n'
+
+
+def _safe(name: str) -> str:
+    return re.sub(r'[^A-Za-z0-9_.-]+', '_', name).strip('_') or 'unknown'
+
+
+def _model_params(cfg: dict) -> dict | None:
+    plant = cfg.get('plant')
+    return plant if isinstance(plant, dict) and plant else None
+
+
+def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None) -> None:
+    """metrics.md, metrics.json and PNG figures into ``out_dir`` (created)."""
+    from . import plots
+    from .metrics import DEFINITIONS
+
+    os.makedirs(out_dir, exist_ok=True)
+    runs = result.runs
+    groups: dict[str, list[Run]] = {}
+    for r in runs:
+        groups.setdefault(r.disturbance, []).append(r)
+    for dist, members in groups.items():
+        series = [{'t': r.t, 'q': r.q, 'v_a': r.v_a, 'controller': r.controller, 'bag': r.bag,
+                   'truncated': r.truncated} for r in members]
+        unit = _q_unit(members[0].config)
+        result.outputs.append(plots.modal_displacement_figure(
+            series, os.path.join(out_dir, f'modal_displacement_{_safe(dist)}.png'), dist, unit))
+        result.outputs.append(plots.actuator_voltage_figure(
+            series, os.path.join(out_dir, f'actuator_voltage_{_safe(dist)}.png'), dist))
+
+    with_plant = [r for r in runs if _model_params(r.config)]
+    if runs and not with_plant:
+        result.problems.append(Problem(out_dir, f'{out_dir}: no plant parameters in any bag; '
+                                                'frequency response and mode shapes not drawn', False))
+    if with_plant:
+        from .model import BeamModel
+        from .params import ConfigError
+        first = with_plant[0]
+        params = _model_params(first.config)
+        if any(_model_params(r.config) != params for r in with_plant[1:]):
+            result.problems.append(Problem(out_dir, f'{out_dir}: the bags hold different plants; '
+                                                    f'model figures use the plant of {first.bag}', False))
+        try:
+            model = BeamModel(params, source=f'{first.bag} plant')
+        except ConfigError as exc:
+            model = None
+            result.problems.append(Problem(first.bag, f'{first.bag}: stored plant parameters are '
+                                                      f'invalid ({exc}); model figures not drawn', False))
+        x = None if model is None else (0.3 * model.length if frf_x is None else float(frf_x))
+        if model is not None and not 0.0 <= x <= model.length:
+            result.problems.append(Problem(out_dir, f'frequency-response position x = {x:g} m is '
+                                                    f'invalid; allowed: 0 .. {model.length:g} m', True))
+        elif model is not None:
+            result.outputs.append(plots.frequency_response_figure(
+                model, x, os.path.join(out_dir, 'frequency_response.png')))
+            result.outputs.append(plots.mode_shapes_figure(
+                model, os.path.join(out_dir, 'mode_shapes.png')))
+
+    md_path = os.path.join(out_dir, 'metrics.md')
+    with open(md_path, 'w', encoding='utf-8') as f:
+        f.write('# Run metrics\n\n')
+        f.write(markdown_table(runs))
+        f.write('\nPer-mode values are listed mode 1 first; per-actuator values actuator 1 first.\n\n')
+        for key, text in DEFINITIONS.items():
+            f.write(f'- `{key}`: {text}\n')
+        if any(r.truncated for r in runs):
+            f.write('\nTruncated bags (writer killed) are analysed up to their last complete chunk.\n')
+    json_path = os.path.join(out_dir, 'metrics.json')
+    result.outputs += [md_path, json_path]
+    with open(json_path, 'w', encoding='utf-8') as f:
+        f.write(json.dumps(result.to_dict(), indent=2, allow_nan=False) + '\n')
+
+
+def _q_unit(cfg: dict) -> str:
+    plant = _model_params(cfg) or {}
+    normalized = plant.get('beam.mass_normalized', True)
+    # Mass-normalised shapes carry kg^-1/2, so q carries m kg^1/2.
+    return 'm·kg^1/2' if normalized else 'm'

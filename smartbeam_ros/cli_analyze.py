@@ -1,0 +1,56 @@
+"""`smartbeam analyze BAG [BAG ...] [--json] [--out DIR]`: metrics and figures from bags."""
+from __future__ import annotations
+
+import json
+import sys
+
+PROG = 'smartbeam analyze'
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        'analyze', help='metrics, table and figures from recorded bags',
+        description='Read bags (from `smartbeam simulate --out`, `smartbeam run` or any '
+                    'rosbag2 MCAP recording of the beam topics), compute the run metrics with '
+                    'the same code as `smartbeam simulate`, print a table (or --json), and with '
+                    '--out write metrics.md, metrics.json and PNG figures (modal displacements '
+                    'and actuator voltages per disturbance, frequency response, mode shapes). '
+                    'Exit status 2 when any bag is unusable; the others are still analysed.')
+    p.add_argument('bags', nargs='+', metavar='BAG', help='bag directory or .mcap file')
+    p.add_argument('--json', action='store_true',
+                   help='print {"runs": [{"bag", "controller", "disturbance", "metrics", ...}]}')
+    p.add_argument('--out', metavar='DIR', help='write the table, metrics JSON and figures here')
+    p.add_argument('--frf-x', type=float, default=None, metavar='X',
+                   help='position along the beam of the frequency response, m (default 0.3 L)')
+    p.set_defaults(handler=run)
+    return p
+
+
+def run(args) -> int:
+    """Handler: 0 when every bag was usable, 2 otherwise; problems go to stderr, one line each."""
+    from .analysis import analyze_bags, markdown_table
+
+    result = analyze_bags(args.bags, out_dir=args.out, frf_x=args.frf_x)
+    for problem in result.problems:
+        print(f'{PROG}: {problem.line()}', file=sys.stderr)
+    if args.json:
+        print(json.dumps(result.to_dict(), indent=2, allow_nan=False))
+    else:
+        if result.runs:
+            sys.stdout.write(markdown_table(result.runs))
+        for path in result.outputs:
+            print(f'wrote {path}')
+    return result.exit_code
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry (the `smartbeam` command dispatches here through register())."""
+    import argparse
+    parser = argparse.ArgumentParser(prog='smartbeam')
+    register(parser.add_subparsers(dest='command', required=True))
+    args = parser.parse_args(argv)
+    return args.handler(args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,100 @@
+"""Arguments shared by the commands that define a run (simulate, run, bench, study)."""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+from .params import ConfigError, parse_override
+from .runconfig import PLANT_NODE, RunConfig, build_run_config
+
+# Long enough to see the 1 s impulse end and PD bring the beam to rest.
+DEFAULT_DURATION = 3.0
+
+
+def add_run_arguments(p, with_mode: bool = False) -> None:
+    from .controllers import CONTROLLER_TYPES
+    from .disturbance import PRESETS
+    p.add_argument('--controller', choices=CONTROLLER_TYPES, default=None,
+                   help='control law (default: controller_type from the parameter files, else off)')
+    p.add_argument('--disturbance', choices=tuple(PRESETS), default=None,
+                   help='disturbance preset: impulse = 1 N for 1 s (abstract), impulse_10n = '
+                        '10 N for 2 s (section 3.2), sine = 0.5 N at 20 Hz, none')
+    p.add_argument('--duration', type=float, default=None, metavar='S',
+                   help=f'simulated time in seconds (default {DEFAULT_DURATION:g})')
+    p.add_argument('--rate', type=float, default=None, metavar='HZ',
+                   help='sample rate in Hz (default 1000)')
+    if with_mode:
+        p.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
+                       help='lockstep (simulated time, default) or realtime (wall clock)')
+    p.add_argument('--params-file', action='append', default=[], dest='params_files', metavar='F',
+                   help='ROS 2 parameter file (repeatable; later files win)')
+    p.add_argument('-p', '--param', action='append', default=[], dest='overrides',
+                   metavar='NAME:=VALUE', help='override a parameter for every node that has it')
+
+
+def config_from_args(args) -> RunConfig:
+    if args.duration is not None and not args.duration > 0:
+        raise ConfigError(f'--duration {args.duration!r} is invalid; allowed: > 0 s')
+    if args.rate is not None and not args.rate > 0:
+        raise ConfigError(f'--rate {args.rate!r} is invalid; allowed: > 0 Hz')
+    overrides = dict(parse_override(o) for o in args.overrides)
+    cfg = build_run_config(controller=args.controller, disturbance=args.disturbance,
+                           sample_rate=args.rate, duration=args.duration,
+                           mode=getattr(args, 'mode', None), param_files=args.params_files,
+                           overrides=overrides)
+    if cfg.duration <= 0:
+        cfg.duration = DEFAULT_DURATION
+        cfg.views[PLANT_NODE]['duration'] = DEFAULT_DURATION
+    return cfg
+
+
+def prepare_output(path: str, overwrite: bool) -> str:
+    """Refuse to mix runs: an existing output needs --overwrite; check writability."""
+    path = os.path.abspath(path)
+    if os.path.lexists(path):
+        if not overwrite:
+            raise ConfigError(f'output {path} already exists; allowed: a new path, or --overwrite')
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path)
+        else:
+            os.remove(path)
+    parent = os.path.dirname(path) or '.'
+    if not os.path.isdir(parent):
+        try:
+            os.makedirs(parent, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError(f'output {path}: cannot create parent directory ({exc.strerror})') from None
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigError(f'output {path}: directory {parent} is not writable')
+    return path
+
+
+def stability_warning(cfg: RunConfig) -> str | None:
+    from .controllers import check_stability
+    plant = cfg.build_plant()
+    ctrl = cfg.build_controller()
+    return check_stability(plant, ctrl.model, cfg.controller_params, 1.0 / cfg.sample_rate)
+
+
+def print_metrics(result: dict, out) -> None:
+    """Human-readable metrics (JSON has the same numbers)."""
+    m = result['metrics']
+    print(f"controller {result['controller']}, disturbance {result['disturbance']}", file=out)
+
+    def fmt(v):
+        return '-' if v is None else f'{v:.4g}'
+    n = len(m['q_peak'])
+    print('mode  q_peak        q_rms         settling_s  steady_amp', file=out)
+    for i in range(n):
+        ss = m.get('steady_state_amplitude') or [None] * n
+        print(f'{i + 1:<5} {fmt(m["q_peak"][i]):<13} {fmt(m["q_rms"][i]):<13} '
+              f'{fmt(m["settling_time_s"][i]):<11} {fmt(ss[i])}', file=out)
+    print('act   v_peak_V      v_rms_V       limit_frac', file=out)
+    for j in range(len(m['v_peak'])):
+        lf = m.get('voltage_limit_fraction') or [0.0] * len(m['v_peak'])
+        print(f'{j + 1:<5} {fmt(m["v_peak"][j]):<13} {fmt(m["v_rms"][j]):<13} {fmt(lf[j])}', file=out)
+
+
+def dump_json(obj) -> str:
+    return json.dumps(obj, indent=2, sort_keys=False, allow_nan=False)

@@ -1,0 +1,218 @@
+"""`smartbeam model`: print the modal beam model a parameter set describes.
+
+    smartbeam model [--params-file F ...] [-p name:=value ...] [--node plant_node] [--json]
+
+The parameter files are ROS 2 files, the same ones the nodes read
+(``/**: {ros__parameters: {beam: {...}, piezo: {...}, load: {...}}}``); each
+file contributes its ``/**`` section, then the section of ``--node`` (default
+``plant_node``, the node that owns the model). Later files and then ``-p``
+overrides win.
+
+Validation: every key in the model namespaces ``beam.*``, ``piezo.*`` and
+``load.*`` is checked strictly against ``model.MODEL_PARAMS``, name and value
+(an unknown name there is a typo and an error). Any other key must belong to
+another node's parameter table (``runconfig.node_specs()``: plant,
+controller, disturbance, recorder); such keys are ignored here (``smartbeam
+simulate`` and ``run`` validate their values), and a key no table knows is an
+error, as it is for ``smartbeam run``. A ``-p`` override must name a model
+parameter. Any error is one line on stderr naming the parameter, its value
+and what is allowed, exit code 2.
+"""
+from __future__ import annotations
+
+import difflib
+import json
+import math
+import os
+import sys
+
+import numpy as np
+
+from .model import MODEL_PARAMS, BeamModel
+from .params import ConfigError, load_param_file, parse_override
+
+MODEL_NAMESPACES = tuple(sorted({name.split('.', 1)[0] for name in MODEL_PARAMS}))
+DEFAULT_NODE = 'plant_node'
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        'model', help='print the modal beam model (frequencies, damping, mu, alpha)',
+        description='Print the Galerkin modal model of the beam and its piezo patches: '
+                    'natural frequencies, damping ratios, m/c/k, D, C_p, mu and alpha. '
+                    'Keys under beam.*, piezo.* and load.* are validated strictly; '
+                    'other keys in the parameter files are ignored.')
+    p.add_argument('--params-file', action='append', default=[], metavar='F', dest='params_files',
+                   help='ROS 2 parameter file (repeatable; later files override earlier ones)')
+    p.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
+                   dest='overrides', help='override one model parameter (value parsed as YAML)')
+    p.add_argument('--node', default=DEFAULT_NODE,
+                   help=f'node section to read besides /** (default {DEFAULT_NODE})')
+    p.add_argument('--json', action='store_true', help='print one JSON object instead of tables')
+    p.set_defaults(handler=run, func=run)
+    return p
+
+
+# ------------------------------------------------------------------ loading
+def _is_model_key(name: str) -> bool:
+    return name.split('.', 1)[0] in MODEL_NAMESPACES
+
+
+def _check_known(name: str, source: str) -> None:
+    if name in MODEL_PARAMS:
+        return
+    close = difflib.get_close_matches(name, list(MODEL_PARAMS), n=1, cutoff=0.75)
+    hint = f' (did you mean {close[0]}?)' if close else ''
+    raise ConfigError(f'{source}: unknown parameter {name}{hint}; allowed: '
+                      + ', '.join(f'{ns}.*' for ns in MODEL_NAMESPACES) + ' names of the model')
+
+
+def _other_known_names() -> set[str]:
+    from .runconfig import node_specs  # pulls in the controller tables: only when a file is given
+    names: set[str] = set()
+    for table in node_specs().values():
+        names |= set(table)
+    return names
+
+
+def load_model_params(files, overrides, node: str = DEFAULT_NODE) -> dict:
+    """Validated model parameters from ROS 2 parameter files and ``name:=value`` overrides."""
+    values: dict = {}
+    others: set[str] | None = None
+    for path in files or ():
+        raw = load_param_file(path, [node] if node else None)
+        for name, value in raw.items():
+            if not _is_model_key(name):
+                if others is None:
+                    others = _other_known_names()
+                if name not in others:
+                    close = difflib.get_close_matches(name, sorted(others | set(MODEL_PARAMS)),
+                                                      n=1, cutoff=0.75)
+                    hint = f' (did you mean {close[0]}?)' if close else ''
+                    raise ConfigError(f'{path}: unknown parameter {name} = {value!r}{hint}; allowed: '
+                                      'the parameters of the smartbeam_ros nodes')
+                continue
+            _check_known(name, path)
+            values[name] = MODEL_PARAMS[name].validate(value, path)
+    for text in overrides or ():
+        name, value = parse_override(text)
+        _check_known(name, f'-p {text}')
+        values[name] = MODEL_PARAMS[name].validate(value, f'-p {name}')
+    return values
+
+
+def build_model(files, overrides, node: str = DEFAULT_NODE) -> BeamModel:
+    values = load_model_params(files, overrides, node)
+    source = files[0] if len(files or ()) == 1 and not overrides else ''
+    model = BeamModel(values, source=source)
+    _check_finite(model)
+    return model
+
+
+def _check_finite(model: BeamModel) -> None:
+    for name in ('omega', 'm', 'c', 'k', 'mu', 'alpha', 'load_vector'):
+        arr = np.asarray(getattr(model, name), dtype=float)
+        if not np.all(np.isfinite(arr)):
+            raise ConfigError(f'the parameters give a non-finite model ({name} = {arr.ravel().tolist()!r}); '
+                              'allowed: physical dimensions and materials whose modal quantities '
+                              'are finite doubles')
+
+
+# ------------------------------------------------------------------ output
+def model_json(model: BeamModel) -> dict:
+    """BeamModel.summary() plus the derived constants a reader needs to check it."""
+    out = model.summary()
+    out.update({
+        'length': model.length,
+        'area': model.area,
+        'inertia': model.inertia,
+        'psi': model.psi,
+        'bonding': model.params['piezo.bonding'],
+        'num_actuators': model.n_actuators,
+        'num_sensors': model.n_sensors,
+        'actuator_patches': list(model.actuator_patches),
+        'sensor_patches': list(model.sensor_patches),
+        'slope_difference': model.slope_difference.tolist(),
+        'load_distribution': model.params['load.distribution'],
+        'params': dict(model.params),
+    })
+    return out
+
+
+def _g(x: float) -> str:
+    return f'{x:.6g}'
+
+
+def _matrix(title: str, rows, row_label: str, col_label: str, unit: str) -> list[str]:
+    rows = np.atleast_2d(np.asarray(rows, dtype=float))
+    lines = [f'{title} [{unit}] ({rows.shape[0]} x {rows.shape[1]}, rows: {row_label}, columns: {col_label})']
+    lines.append(' ' * 10 + ''.join(f'{col_label} {j + 1}'.rjust(14) for j in range(rows.shape[1])))
+    for i, r in enumerate(rows):
+        lines.append(f'  {row_label} {i + 1}'.ljust(10) + ''.join(f'{v:14.5g}' for v in r))
+    return lines
+
+
+def format_text(model: BeamModel) -> str:
+    p = model.params
+    norm = 'mass-normalised (m_i = 1)' if model.mass_normalized else 'un-normalised classical shapes'
+    lines = [
+        f'beam: {model.bc}, L = {_g(model.length)} m, N = {model.n_modes} modes, {norm}',
+        f'  A = {_g(model.area)} m^2, I = {_g(model.inertia)} m^4, '
+        f'EI = {_g(model.EI)} N m^2, rho*A = {_g(model.rhoA)} kg/m',
+        '',
+        f'{"mode":>4} {"f [Hz]":>12} {"omega [rad/s]":>14} {"zeta":>10} '
+        f'{"m":>12} {"c":>12} {"k":>12} {"b_f (load)":>12}',
+    ]
+    for i in range(model.n_modes):
+        lines.append(f'{i + 1:>4d} {model.frequencies_hz[i]:12.6g} {model.omega[i]:14.6g} '
+                     f'{model.damping_ratios[i]:10.4g} {model.m[i]:12.6g} {model.c[i]:12.6g} '
+                     f'{model.k[i]:12.6g} {model.load_vector[i]:12.6g}')
+    lines += [
+        ('  units: m kg, c N s/m, k N/m (classical shapes)' if not model.mass_normalized else
+         '  units: per unit modal mass (m = 1, c 1/s, k 1/s^2)')
+        + f'; b_f = modal force per unit h, load {p["load.distribution"]}, y0 = {_g(p["load.y0"])}',
+        '',
+        f'piezo: bonding {p["piezo.bonding"]}, D = {_g(model.D_patch)} N m/V, psi = {_g(model.psi)}, '
+        f'C_p = {_g(model.C_p_patch * 1e9)} nF',
+        f'{"patch":>5} {"x1 [m]":>10} {"x2 [m]":>10} {"role":>9}',
+    ]
+    for j, pt in enumerate(model.patches):
+        lines.append(f'{j + 1:>5d} {pt.x1:10.5g} {pt.x2:10.5g} {pt.role:>9}')
+    lines.append(f'  actuators: patches {[i + 1 for i in model.actuator_patches]}, '
+                 f'sensors: patches {[i + 1 for i in model.sensor_patches]}')
+    lines.append('')
+    lines += _matrix('mu (modal input, M q\'\' + C q\' + K q = b_f h + mu v_a)', model.mu,
+                     'mode', 'act', 'N/V')
+    lines.append('')
+    lines += _matrix('alpha (sensor gain, v_s = alpha q)', model.alpha, 'sen', 'mode', 'V/m')
+    return '\n'.join(lines)
+
+
+def _json_safe(obj):
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_json_safe(v) for v in obj]
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+def run(args) -> int:
+    try:
+        model = build_model(args.params_files, args.overrides, args.node)
+    except ConfigError as exc:
+        msg = ' '.join(str(exc).splitlines())
+        print(f'smartbeam model: error: {msg}', file=sys.stderr)
+        return 2
+    text = json.dumps(_json_safe(model_json(model)), indent=2, allow_nan=False) if args.json \
+        else format_text(model)
+    try:
+        print(text)
+        sys.stdout.flush()
+    except BrokenPipeError:  # `smartbeam model | head`: stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 1
+    return 0

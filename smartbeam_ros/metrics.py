@@ -1,0 +1,117 @@
+"""Run metrics from plain arrays (shared by the simulation and bag analysis; no ROS import).
+
+Inputs: t (K,) seconds, q (K, N) modal displacements, v_a (K, N_a) actuator
+voltages, the disturbance description (Disturbance.describe(): kind, start,
+end_time, period) and the voltage limit (None when disabled). All results are
+JSON-able lists (floats, or None where a metric is undefined).
+
+Definitions (per mode i unless stated):
+
+- q_peak: max_k |q_i(t_k)| over the whole record.
+- q_rms: sqrt(mean_k q_i(t_k)^2) over the whole record.
+- settling_time_s: for a transient disturbance (end_time not None; impulse:
+  start + width, none: 0), the last sample time t_k >= end_time at which
+  |q_i| > 2 % of q_peak_i, minus end_time. 0.0 when |q_i| never exceeds the
+  band after end_time (or q_peak_i = 0). None when the last sample of the
+  record is still outside the band (not settled within the record), when the
+  record ends before end_time, or for a persistent disturbance.
+- steady_state_amplitude: for a persistent disturbance (period not None), max
+  |q_i| over the last n whole periods of the record, n = min(5, number of whole
+  periods after the disturbance start); None when not even one whole period is
+  recorded, and None for transient disturbances.
+- v_peak (per actuator): max_k |v_a(t_k)|.
+- v_rms (per actuator): sqrt(mean_k v_a(t_k)^2).
+- voltage_limit_fraction (per actuator): fraction of samples with
+  |v_a| >= limit (1 - 1e-9), i.e. at the clip; 0.0 when there is no limit.
+"""
+from __future__ import annotations
+
+import math
+from typing import Any, Mapping
+
+import numpy as np
+
+SETTLING_BAND = 0.02
+STEADY_STATE_PERIODS = 5
+_TIME_TOL = 1e-9
+
+DEFINITIONS = {
+    'q_peak': 'max |q_i| over the record',
+    'q_rms': 'RMS of q_i over the record',
+    'settling_time_s': 'last time |q_i| > 2 % of q_peak_i, from the disturbance end '
+                       '(None: persistent, or not settled in the record)',
+    'steady_state_amplitude': 'max |q_i| over the last (up to 5) whole periods of a persistent '
+                              'disturbance (None for transients)',
+    'v_peak': 'max |v_a| per actuator',
+    'v_rms': 'RMS of v_a per actuator',
+    'voltage_limit_fraction': 'fraction of samples with |v_a| at the limit (0 without limit)',
+}
+
+
+def _floats(x) -> list:
+    return [float(v) for v in np.asarray(x, dtype=float).ravel()]
+
+
+def settling_times(t: np.ndarray, q: np.ndarray, end_time: float | None) -> list:
+    """Per-mode settling time as defined in the module docstring."""
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float).reshape(len(t), -1)
+    if end_time is None:
+        return [None] * q.shape[1]
+    if len(t) == 0 or t[-1] < end_time - _TIME_TOL:
+        return [None] * q.shape[1]
+    after = t >= end_time - _TIME_TOL
+    out = []
+    for i in range(q.shape[1]):
+        a = np.abs(q[:, i])
+        peak = a.max()
+        outside = after & (a > SETTLING_BAND * peak)
+        if peak == 0.0 or not outside.any():
+            out.append(0.0)
+            continue
+        last = int(np.flatnonzero(outside)[-1])
+        out.append(None if last == len(t) - 1 else float(max(0.0, t[last] - end_time)))
+    return out
+
+
+def steady_state_amplitudes(t: np.ndarray, q: np.ndarray, period: float | None,
+                            start: float = 0.0) -> list:
+    t = np.asarray(t, dtype=float)
+    q = np.asarray(q, dtype=float).reshape(len(t), -1)
+    if period is None or len(t) == 0:
+        return [None] * q.shape[1]
+    # The record covers [t_0, t_end + T); count whole periods after the start.
+    T = t[1] - t[0] if len(t) > 1 else 0.0
+    span = t[-1] + T - max(start, t[0])
+    n = min(STEADY_STATE_PERIODS, int(math.floor(span / period + 1e-9)))
+    if n < 1:
+        return [None] * q.shape[1]
+    window = t >= t[-1] + T - n * period - _TIME_TOL
+    return _floats(np.abs(q[window]).max(axis=0))
+
+
+def compute_metrics(t, q, v_a, disturbance: Mapping[str, Any], voltage_limit: float | None) -> dict:
+    """The metrics of one run (see the module docstring for every definition)."""
+    t = np.asarray(t, dtype=float).ravel()
+    K = len(t)
+    q = np.asarray(q, dtype=float).reshape(K, -1)
+    v_a = np.asarray(v_a, dtype=float).reshape(K, -1)
+    if K == 0:
+        raise ValueError('no samples')
+    persistent = disturbance.get('period') is not None and disturbance.get('end_time') is None
+    end_time = None if persistent else disturbance.get('end_time', 0.0)
+    if voltage_limit is None:
+        vfrac = [0.0] * v_a.shape[1]
+    else:
+        vfrac = _floats(np.mean(np.abs(v_a) >= voltage_limit * (1.0 - 1e-9), axis=0))
+    return {
+        'q_peak': _floats(np.abs(q).max(axis=0)),
+        'q_rms': _floats(np.sqrt(np.mean(q ** 2, axis=0))),
+        'settling_time_s': settling_times(t, q, end_time),
+        'steady_state_amplitude': (steady_state_amplitudes(t, q, disturbance.get('period'),
+                                                           disturbance.get('start', 0.0) or 0.0)
+                                   if persistent else [None] * q.shape[1]),
+        'v_peak': _floats(np.abs(v_a).max(axis=0)),
+        'v_rms': _floats(np.sqrt(np.mean(v_a ** 2, axis=0))),
+        'voltage_limit_fraction': vfrac,
+    }
