@@ -24,7 +24,7 @@ import math
 import os
 import re
 from dataclasses import dataclass, field
-from typing import Any, Iterable
+from typing import Iterable
 
 import numpy as np
 
@@ -129,15 +129,15 @@ def _indexed_times(n: int, rate: float) -> np.ndarray:
     return np.array([sample_time_ns(k, rate) for k in range(n)], dtype=np.int64) * 1e-9
 
 
-def _disturbance(cfg: dict, reader, t0_ns: int, path: str, warn) -> dict:
+def _disturbance(cfg: dict, recorded, t0_ns: int, path: str, warn) -> dict:
     info = cfg.get('disturbance_info')
     if not isinstance(info, dict) and isinstance(cfg.get('disturbance'), dict):
         info = cfg['disturbance']
     if isinstance(info, dict) and 'kind' in info:
         return info
     # No description stored: take the disturbance's extent from its recording.
-    if topics.DISTURBANCE in reader.topics and reader.message_counts.get(topics.DISTURBANCE):
-        t_ns, h = reader.arrays(topics.DISTURBANCE)
+    if recorded is not None and len(recorded[0]):
+        t_ns, h = recorded
         active = np.flatnonzero(np.any(h != 0.0, axis=1)) if h.size else np.array([], dtype=int)
         if active.size:
             t = (t_ns - t0_ns) * 1e-9
@@ -163,7 +163,8 @@ def load_run(path: str, problems: list[Problem]) -> Run:
         warn(w)
     have = ', '.join(sorted(reader.topics)) or 'none'
     if not any(reader.message_counts.values()):
-        raise _Unusable(f'{path}: empty bag (no messages{"; truncated before the first chunk" if reader.truncated else ""})')
+        cut = '; truncated before the first chunk' if reader.truncated else ''
+        raise _Unusable(f'{path}: empty bag (no messages{cut})')
     for topic in (topics.MODAL_STATE, topics.ACTUATOR):
         if topic not in reader.topics:
             raise _Unusable(f'{path}: no {topic} topic, so not a smartbeam run (topics: {have})')
@@ -174,13 +175,18 @@ def load_run(path: str, problems: list[Problem]) -> Run:
         warn(f'{path}: no run configuration stored; controller and disturbance unknown, '
              'time from log time')
 
-    q_ns, X = reader.arrays(topics.MODAL_STATE)
+    wanted = [topics.MODAL_STATE, topics.ACTUATOR]
+    if (reader.topics.get(topics.DISTURBANCE) == reader.topics[topics.MODAL_STATE]
+            and not isinstance(cfg.get('disturbance_info'), dict)):  # only to infer its extent
+        wanted.append(topics.DISTURBANCE)
+    arrays = reader.arrays_many(wanted)  # one pass over the file
+    q_ns, X = arrays[topics.MODAL_STATE]
+    va_ns, VA = arrays[topics.ACTUATOR]
     dims = reader.dims(topics.MODAL_STATE)
     n_modes = dims[1][1] if len(dims) == 2 else X.shape[1] // 2
     if X.shape[1] != 2 * n_modes or n_modes < 1:
         raise _Unusable(f'{path}: {topics.MODAL_STATE} has {X.shape[1]} values per message, '
                         f'expected q and qdot of {n_modes} modes')
-    va_ns, VA = reader.arrays(topics.ACTUATOR)
 
     mode, rate = cfg.get('mode'), _rate(cfg)
     if mode in INDEXED_MODES and rate:
@@ -189,19 +195,20 @@ def load_run(path: str, problems: list[Problem]) -> Run:
             warn(f'{path}: {len(X)} modal-state but {len(VA)} actuator messages in a {mode} '
                  f'bag; using the first {n}')
         t = _indexed_times(n, rate)
-        q, v_a = X[:n, :n_modes], VA[:n]
+        # Contiguous copies, as the simulation holds them, so reductions sum in the same order.
+        q, v_a = np.ascontiguousarray(X[:n, :n_modes]), np.ascontiguousarray(VA[:n])
         time_base = 'sample index k -> t_k'
     else:
         if mode in INDEXED_MODES:
             warn(f'{path}: {mode} bag without a valid sample_rate; using log time')
         t = (q_ns - q_ns[0]) * 1e-9
-        q = X[:, :n_modes]
+        q = np.ascontiguousarray(X[:, :n_modes])
         # The plant holds the last command it received: zero-order hold on its samples.
         idx = np.searchsorted(va_ns, q_ns, side='right') - 1
         v_a = np.where((idx >= 0)[:, None], VA[np.clip(idx, 0, None)], 0.0)
         time_base = 'log time'
 
-    dist = _disturbance(cfg, reader, int(q_ns[0]), path, warn)
+    dist = _disturbance(cfg, arrays.get(topics.DISTURBANCE), int(q_ns[0]), path, warn)
     vlim = cfg.get('voltage_limit')
     vlim = float(vlim) if isinstance(vlim, (int, float)) and not isinstance(vlim, bool) else None
     try:
@@ -241,6 +248,9 @@ def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
         except OSError as exc:
             result.problems.append(Problem(out_dir, f'{out_dir}: cannot write the analysis '
                                                     f'({exc.strerror or exc})', True))
+        except Exception as exc:  # noqa: BLE001 - the table on stdout is still worth having
+            result.problems.append(Problem(out_dir, f'{out_dir}: cannot write the analysis '
+                                                    f'({exc.__class__.__name__}: {_one_line(exc)})', True))
     return result
 
 
@@ -276,8 +286,13 @@ def _safe(name: str) -> str:
 
 
 def _model_params(cfg: dict) -> dict | None:
+    """The beam-model part of the stored plant parameters (node settings such as the
+    duration differ between runs of one plant)."""
+    from .model import MODEL_PARAMS
     plant = cfg.get('plant')
-    return plant if isinstance(plant, dict) and plant else None
+    if not isinstance(plant, dict):
+        return None
+    return {k: v for k, v in plant.items() if k in MODEL_PARAMS} or None
 
 
 def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None) -> None:

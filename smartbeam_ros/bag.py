@@ -277,9 +277,9 @@ class BagWriter:
             self._file = open(self.mcap_path, 'xb')
         except OSError as exc:
             raise BagError(f'{self.mcap_path}: cannot create ({exc.strerror})') from None
-        # The mcap writer's own size trigger only moves a chunk into Python's
-        # buffer; chunk_size is effectively disabled there and chunks are closed
-        # here with Writer.flush(), which also pushes them to the OS.
+        # The mcap writer's own size trigger would close a chunk into Python's
+        # file buffer only, where a SIGKILL loses it; so it is disabled and
+        # chunks are closed here with Writer.flush(), which also hands them to the OS.
         self._writer = Writer(self._file, chunk_size=1 << 62, compression=CompressionType.NONE,
                               enable_crcs=True)
         self._writer.start(profile=PROFILE,
@@ -486,10 +486,6 @@ def _mcap_version() -> str:
 _SCAN_ERRORS = (Exception,)  # parsing untrusted bytes: every failure is classified below
 
 
-class _Stop(Exception):
-    pass
-
-
 class BagReader:
     """Read a bag directory (or one .mcap file) with the mcap package.
 
@@ -572,6 +568,12 @@ class BagReader:
 
     # -------------------------------------------------------------- indexing
     def _index(self, path: str) -> None:
+        try:
+            self._index_file(path)
+        except OSError as exc:
+            raise BagError(f'{path}: cannot read ({exc.strerror or exc.__class__.__name__})') from None
+
+    def _index_file(self, path: str) -> None:
         from mcap.reader import make_reader
         size = os.path.getsize(path)
         with open(path, 'rb') as f:
@@ -715,26 +717,38 @@ class BagReader:
 
     def arrays(self, topic: str):
         """(log_ns (n,) int64, data (n, width) float64) of a Float64MultiArray topic."""
+        return self.arrays_many([topic])[topic]
+
+    def arrays_many(self, topics: Iterable[str]) -> dict:
+        """{topic: (log_ns, data)} for several Float64MultiArray topics in one pass over the file."""
         import numpy as np
         from rclpy.serialization import deserialize_message
         from std_msgs.msg import Float64MultiArray
 
-        self._check_array_topic(topic)
-        times, rows = [], []
-        for i, (_, data, log_ns, _) in enumerate(self.messages([topic])):
+        topics = list(topics)
+        for topic in topics:
+            self._check_array_topic(topic)
+        times = {t: [] for t in topics}
+        rows = {t: [] for t in topics}
+        for topic, data, log_ns, _ in self.messages(topics):
+            r = rows[topic]
             try:
                 msg = deserialize_message(data, Float64MultiArray)
             except Exception as exc:  # noqa: BLE001 - bad CDR bytes
-                raise BagError(f'{self.path}: {topic} message {i} does not decode as '
+                raise BagError(f'{self.path}: {topic} message {len(r)} does not decode as '
                                f'Float64MultiArray ({_why(exc)})') from None
-            if rows and len(msg.data) != len(rows[0]):
-                raise BagError(f'{self.path}: {topic} message {i} has {len(msg.data)} values, '
-                               f'the first had {len(rows[0])}')
-            times.append(log_ns)
-            rows.append(msg.data)
-        width = len(rows[0]) if rows else 0
-        data = np.array(rows, dtype=float).reshape(len(rows), width)
-        return np.array(times, dtype=np.int64), data
+            if r and len(msg.data) != len(r[0]):
+                raise BagError(f'{self.path}: {topic} message {len(r)} has {len(msg.data)} values, '
+                               f'the first had {len(r[0])}')
+            times[topic].append(log_ns)
+            r.append(msg.data)
+        out = {}
+        for topic in topics:
+            r = rows[topic]
+            width = len(r[0]) if r else 0
+            out[topic] = (np.array(times[topic], dtype=np.int64),
+                          np.array(r, dtype=float).reshape(len(r), width))
+        return out
 
     def dims(self, topic: str) -> list[tuple[str, int, int]]:
         """The layout (label, size, stride) of the first message on ``topic``, or []."""
@@ -797,13 +811,13 @@ def _scan(path: str, size: int, state: dict):
                 state.update(complete=True, stop=f.tell())
                 return
             except _SCAN_ERRORS as exc:
+                if _cut_off(f, at, size):
+                    state.update(complete=False, stop=at)
+                    return
                 if data_end:
                     # Every data record was read; only the summary is damaged.
                     state.update(complete=True, stop=at,
                                  note=f'summary section unreadable at byte {at} ({_why(exc)})')
-                    return
-                if _cut_off(f, at, size):
-                    state.update(complete=False, stop=at)
                     return
                 raise BagError(f'{path}: corrupted MCAP record at byte {at} ({_why(exc)})') from None
             if isinstance(rec, DataEnd):

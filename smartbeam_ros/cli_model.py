@@ -40,8 +40,8 @@ def register(subparsers):
         'model', help='print the modal beam model (frequencies, damping, mu, alpha)',
         description='Print the Galerkin modal model of the beam and its piezo patches: '
                     'natural frequencies, damping ratios, m/c/k, D, C_p, mu and alpha. '
-                    'Keys under beam.*, piezo.* and load.* are validated strictly; '
-                    'other keys in the parameter files are ignored.')
+                    'Keys under beam.*, piezo.* and load.* are validated strictly; any other key '
+                    'must be a parameter of another smartbeam_ros node, and is ignored here.')
     p.add_argument('--params-file', action='append', default=[], metavar='F', dest='params_files',
                    help='ROS 2 parameter file (repeatable; later files override earlier ones)')
     p.add_argument('-p', '--param', action='append', default=[], metavar='NAME:=VALUE',
@@ -104,8 +104,9 @@ def load_model_params(files, overrides, node: str = DEFAULT_NODE) -> dict:
 def build_model(files, overrides, node: str = DEFAULT_NODE) -> BeamModel:
     values = load_model_params(files, overrides, node)
     source = files[0] if len(files or ()) == 1 and not overrides else ''
-    model = BeamModel(values, source=source)
-    _check_finite(model)
+    with np.errstate(all='ignore'):  # overflow shows up as a non-finite model, reported below
+        model = BeamModel(values, source=source)
+        _check_finite(model)
     return model
 
 

@@ -45,6 +45,22 @@ Measurement and actuation: v_a = mu^+ u (pseudo-inverse when N_a != N), then,
 if ``actuation.voltage_limit_enabled``, clipped to +-``actuation.voltage_limit``
 (off by default: the paper's idealisation has no limit).
 
+Choices where the paper is open (defaults):
+
+- AAC basis horizon ``aac.horizon = 1.0 s``: the paper's pulse width, 12
+  periods of mode 1. 15 Chebyshev terms over 1 s resolve content up to about
+  7 cycles per window (~7 Hz), i.e. the slow, quasi-static part of a
+  disturbance, which is what a time-basis approximator can learn; the 20 Hz
+  sine is beyond it at any horizon long enough to be useful.
+- ``aac.rewindow = reset``: the only policy whose bound does not depend on the
+  closed loop (|W| <= TV(e over one window)/Q). ``keep`` and ``carry`` were
+  measured to drift linearly over 600 s under the persistent 20 Hz sine.
+- Q, beta, U, gains: the paper's numbers, read in mass-normalised modal units.
+  With Q = 75 the compensator is tiny there (xi_hat ~ 1e-5 against a modal load
+  of ~0.7): the update has no T factor and e is ~1e-4, so W ~ e/Q.
+- ``aac.freeze_on_saturation`` uses the saturation flag of the previous sample
+  (no algebraic loop when the compensator sits inside the saturation).
+
 Run-time changes (:meth:`ModalController.set_params`) are validated first
 (nothing is applied on error) and take effect at the next step. Gain changes
 keep every state. **Reset on switch**: changing ``controller_type`` resets the
@@ -56,6 +72,7 @@ aac.horizon or aac.rewindow resets the compensator (W changes shape/meaning).
 from __future__ import annotations
 
 import math
+import numbers
 from typing import Any, Mapping
 
 import numpy as np
@@ -222,7 +239,7 @@ class PSMCLaw:
         u = np.minimum(np.maximum(v, self._negU), self.U)  # == U sat(v/U), exact when unsaturated
         f = u if xi is None else u - xi
         e_chi = (self.kd * self.e_chi + self.T * f) / self._den
-        return u, f, f_star, e_chi, np.abs(v) > self.U
+        return u, f, f_star, e_chi, u != v  # clipped <=> |v| > U
 
     def commit(self, f, f_star, e_chi, saturated) -> None:
         self.f, self.f_star, self.e_chi, self.saturated = f, f_star, e_chi, saturated
@@ -425,6 +442,8 @@ class _Config:
         fc = p['measurement.velocity_filter_hz']
         self.filter_a = math.exp(-2.0 * math.pi * fc * T) if fc > 0 else 0.0
         self.voltage_limit = p['actuation.voltage_limit'] if p['actuation.voltage_limit_enabled'] else None
+        self.aac_enabled = p['aac.enabled']
+        self.inside = p['psmc_aac.compensator_placement'] == 'inside'
 
 
 class ModalController:
@@ -447,8 +466,8 @@ class ModalController:
 
     def __init__(self, model, params: Mapping[str, Any] | None = None, sample_period: float = 1e-3,
                  source: str = ''):
-        if not (isinstance(sample_period, (int, float)) and math.isfinite(sample_period)
-                and sample_period > 0):
+        if not (isinstance(sample_period, numbers.Real) and not isinstance(sample_period, bool)
+                and math.isfinite(sample_period) and sample_period > 0):
             raise ConfigError(f'sample period {sample_period!r} is invalid; allowed: > 0 s')
         self.model = model
         self.T = float(sample_period)
@@ -504,6 +523,7 @@ class ModalController:
         self._e_prev: np.ndarray | None = None  # None: the next sample is the first
         self._edot = np.zeros(self.n_modes)
         self._zeros = np.zeros(self.n_modes)
+        self._zero_diag = np.zeros((len(DIAGNOSTIC_ROWS), self.n_modes))
         self.samples = 0
         self._diag = np.zeros((len(DIAGNOSTIC_ROWS), self.n_modes))
         self.last_v_a = np.zeros(self.n_actuators)
@@ -564,26 +584,24 @@ class ModalController:
             de = T * edot
         else:
             edot = de / T
-        diag = np.zeros(self._diag.shape)
         commit = None
         if c.kind == 'off':
             u = self.off.step(e, edot)
+            diag = self._zero_diag
         elif c.kind == 'pd':
             u = self.pd.step(e, edot)
+            diag = self._zero_diag.copy()
+            diag[4] = u
         else:
             aac_out = None
             xi = None
-            if c.p['aac.enabled']:
+            if c.aac_enabled:
                 aac_out = self.aac.compute(de, self.psmc.saturated)
                 xi = aac_out[1]
-            inside = c.p['psmc_aac.compensator_placement'] == 'inside'
-            u_s, f, f_star, e_chi, sat = self.psmc.compute(e, edot, xi if inside else None)
-            u = u_s if (inside or xi is None) else xi + u_s
-            diag[0], diag[1], diag[3] = e_chi, f, sat
-            if xi is not None:
-                diag[2] = xi
+            u_s, f, f_star, e_chi, sat = self.psmc.compute(e, edot, xi if c.inside else None)
+            u = u_s if (c.inside or xi is None) else xi + u_s
+            diag = np.array([e_chi, f, self._zeros if xi is None else xi, sat, u], dtype=float)
             commit = (f, f_star, e_chi, sat, aac_out)
-        diag[4] = u
         v_a = self._pinv_mu @ u
         if c.voltage_limit is not None:
             v_a = np.minimum(np.maximum(v_a, -c.voltage_limit), c.voltage_limit)

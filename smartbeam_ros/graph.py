@@ -131,19 +131,23 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     work = tempfile.mkdtemp(prefix='smartbeam_run_')
     params_file = os.path.join(work, 'params.yaml')
     run_config = cfg.to_dict('graph')
+    # Real time must never block on a slow or dead subscriber: bounded queues (1 s).
+    qos_depth = 0 if lockstep else max(int(cfg.sample_rate), 10)
     extra = {
         PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.2,
-                     'use_sim_time': False},
-        CONTROLLER_NODE: {'use_sim_time': lockstep},
+                     'use_sim_time': False, 'qos_depth': qos_depth},
+        CONTROLLER_NODE: {'use_sim_time': lockstep, 'qos_depth': qos_depth},
         DISTURBANCE_NODE: {'use_sim_time': lockstep, 'trigger': 'clock' if lockstep else 'timer',
-                           'publish_rate': cfg.sample_rate},
+                           'publish_rate': cfg.sample_rate, 'qos_depth': qos_depth},
         RECORDER_NODE: {'use_sim_time': lockstep, 'output': os.path.abspath(out_dir),
-                        'run_config': json.dumps(run_config)},
+                        'run_config': json.dumps(run_config), 'qos_depth': qos_depth},
     }
     for node, values in (extra_params or {}).items():
         extra.setdefault(node, {}).update(values)
     cfg.write_node_params(params_file, extra)
     env = ros_env(domain_id)
+    if keep_logs:
+        os.makedirs(keep_logs, exist_ok=True)
     graph = Graph(env, keep_logs or work)
     n_steps = cfg.n_steps
     state = {'k': 0}

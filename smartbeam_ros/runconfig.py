@@ -35,8 +35,17 @@ MODES = ('lockstep', 'realtime')
 SAMPLE_RATE = ParamSpec('sample_rate', 1000.0, 'double', 'Sample rate of the loop', 'Hz',
                         low=0.0, low_open=True, high=100000.0)
 
+# Every node's data-topic QoS: keep-all lets a slow subscriber (the recorder)
+# slow the lockstep loop down instead of losing samples; in real time nothing
+# may block, so a bounded keep-last queue is used there.
+QOS_DEPTH = ParamSpec('qos_depth', 0, 'int',
+                      'Data topics: 0 = reliable keep-all (lockstep: lossless back-pressure); '
+                      'N > 0 = reliable keep-last N (real time: publishing never blocks)',
+                      low=0, high=100000)
+
 PLANT_PARAMS = spec_table([
     SAMPLE_RATE,
+    QOS_DEPTH,
     ParamSpec('mode', 'lockstep', 'string',
               'lockstep: the plant steps only when the controller and disturbance answered '
               '(simulated time on /clock); realtime: wall-clock timer, zero-order hold',
@@ -59,6 +68,7 @@ PLANT_PARAMS = spec_table([
 
 # The disturbance node's own loop (the force itself is disturbance.DISTURBANCE_PARAMS).
 DISTURBANCE_NODE_PARAMS = spec_table([
+    QOS_DEPTH,
     ParamSpec('trigger', 'clock', 'string',
               'clock: one value per /clock tick (lockstep); timer: own wall-clock timer (real time)',
               choices=('clock', 'timer')),
@@ -68,6 +78,7 @@ DISTURBANCE_NODE_PARAMS = spec_table([
 
 
 RECORDER_PARAMS = spec_table([
+    QOS_DEPTH,
     ParamSpec('output', '', 'string',
               'Bag directory to create (must not exist); empty: rosbag2_YYYY_MM_DD-HH_MM_SS in the '
               'working directory, as ros2 bag record names it'),
@@ -96,7 +107,7 @@ def node_specs() -> dict[str, dict[str, ParamSpec]]:
     model, ctrl, dist, _ = _lazy_specs()
     return {
         PLANT_NODE: {**model, **PLANT_PARAMS},
-        CONTROLLER_NODE: {**model, **ctrl, 'sample_rate': SAMPLE_RATE},
+        CONTROLLER_NODE: {**model, **ctrl, 'sample_rate': SAMPLE_RATE, 'qos_depth': QOS_DEPTH},
         DISTURBANCE_NODE: {**dist, **DISTURBANCE_NODE_PARAMS},
         RECORDER_NODE: dict(RECORDER_PARAMS),
     }
@@ -118,6 +129,12 @@ def unflatten(flat: dict[str, Any]) -> dict[str, Any]:
             node = node.setdefault(p, {})
         node[parts[-1]] = value
     return out
+
+
+class _NoAliasDumper(yaml.SafeDumper):
+    # rcl's YAML parser rejects anchors/aliases, which shared default lists would produce.
+    def ignore_aliases(self, data):
+        return True
 
 
 @dataclass
@@ -199,7 +216,7 @@ class RunConfig:
 
     def write_node_params(self, path: str, extra: dict[str, dict[str, Any]] | None = None) -> str:
         with open(path, 'w', encoding='utf-8') as f:
-            yaml.safe_dump(self.node_param_document(extra), f, sort_keys=True)
+            yaml.dump(self.node_param_document(extra), f, Dumper=_NoAliasDumper, sort_keys=True)
         return path
 
 

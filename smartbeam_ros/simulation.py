@@ -20,6 +20,7 @@ kept as ``x_final``. The controller is reset before the run.
 from __future__ import annotations
 
 import math
+import numbers
 import time
 from dataclasses import dataclass, field
 
@@ -64,7 +65,8 @@ class SimResult:
 
 
 def _check_positive(name: str, value) -> float:
-    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+    ok = (isinstance(value, numbers.Real) and not isinstance(value, bool)
+          and math.isfinite(value) and value > 0)
     if not ok:
         raise ConfigError(f'{name} = {value!r} is invalid; allowed: a number > 0')
     return float(value)

@@ -1,7 +1,13 @@
 """`smartbeam model` end to end (issue 2, items 6 and 8), as a user runs it:
 ``python -m smartbeam_ros.cli model ...`` in a subprocess, with ROS 2 parameter
 files written to tmp_path. Expected numbers are closed forms of the paper's
-beam (see test_model.py), not the model's own output."""
+beam (see test_model.py), not the model's own output.
+
+Every bad input the issue lists runs in its own interpreter (exit code 2, one
+line on stderr, no traceback); the further cases, and the option checks, call
+``smartbeam_ros.cli.main(argv)`` in-process to keep the suite fast (an
+interpreter start costs about 0.9 s, mostly importing scipy).
+"""
 from __future__ import annotations
 
 import json
@@ -44,8 +50,28 @@ def ros_params(body: str, section: str = '/**') -> str:
     return f'{section}:\n  ros__parameters:\n{lines}\n'
 
 
-def model_json(*args):
-    r = smartbeam('model', '--json', *args)
+class Result:
+    def __init__(self, returncode, stdout, stderr):
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+def smartbeam_inproc(*args):
+    """cli.main(argv) in this process, stdout/stderr captured."""
+    import contextlib
+    import io
+
+    from smartbeam_ros import cli
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            rc = cli.main(list(args))
+        except SystemExit as exc:  # argparse
+            rc = exc.code
+    return Result(rc, out.getvalue(), err.getvalue())
+
+
+def model_json(*args, inproc=False):
+    r = (smartbeam_inproc if inproc else smartbeam)('model', '--json', *args)
     assert r.returncode == 0, r.stderr
     assert 'Traceback' not in r.stderr
     return json.loads(r.stdout)
@@ -100,28 +126,29 @@ disturbance:
     assert len(out['mu']) == 3 and len(out['mu'][0]) == 2  # N_a = 2
     assert len(out['alpha']) == 1 and len(out['alpha'][0]) == 3  # N_s = 1
     # --node picks another section
-    assert model_json('--params-file', base, '--node', 'controller_node')['num_modes'] == 5
+    assert model_json('--params-file', base, '--node', 'controller_node', inproc=True)['num_modes'] == 5
 
 
 def test_later_file_and_override_win(tmp_path):
     a = write_params(tmp_path / 'a.yaml', ros_params('beam: {num_modes: 3, boundary_condition: cantilever}'))
     b = write_params(tmp_path / 'b.yaml', ros_params('beam: {num_modes: 4}'))
-    out = model_json('--params-file', a, '--params-file', b)
+    out = model_json('--params-file', a, '--params-file', b, inproc=True)
     assert out['num_modes'] == 4 and out['boundary_condition'] == 'cantilever'
     out = model_json('--params-file', a, '--params-file', b, '-p', 'beam.num_modes:=6',
-                     '-p', 'beam.boundary_condition:=simply_supported')
+                     '-p', 'beam.boundary_condition:=simply_supported', inproc=True)
     assert out['num_modes'] == 6
     assert out['frequencies_hz'][:4] == pytest.approx(F_SS, rel=1e-9)
 
 
 def test_options_through_the_command_line():
-    un = model_json('-p', 'beam.mass_normalized:=false', '-p', 'piezo.bonding:=pin_force')
+    un = model_json('-p', 'beam.mass_normalized:=false', '-p', 'piezo.bonding:=pin_force', inproc=True)
     assert un['m'] == pytest.approx([RHOA * L / 2] * 2, rel=1e-12)  # 0.0180675 kg
     assert un['c'] == pytest.approx([0.0068, 0.028], rel=1e-9)  # Table 1
     psi = 193e9 * 0.03 * 0.5e-3 / (68e9 * 0.025 * 0.35e-3)
     assert un['psi'] == pytest.approx(psi, rel=1e-12)
     assert un['D'][0] == pytest.approx(D * psi / (psi + 4), rel=1e-12)
-    pt = model_json('-p', 'load.distribution:=point', '-p', 'load.point_position:=0.1', '-p', 'beam.num_modes:=3')
+    pt = model_json('-p', 'load.distribution:=point', '-p', 'load.point_position:=0.1', '-p', 'beam.num_modes:=3',
+                    inproc=True)
     assert pt['load_vector'] == pytest.approx([NORM * math.sin(i * math.pi / 3) for i in (1, 2, 3)], abs=1e-12)
 
 
@@ -135,7 +162,11 @@ def test_human_table():
 
 
 # ------------------------------------------------------------------ bad input
-# name -> (parameter file text or None, extra args, strings stderr must contain)
+# name -> (parameter file text or None, extra args, strings stderr must contain).
+# SUBPROCESS: the cases issue 2 lists, each run in a fresh interpreter.
+SUBPROCESS = {'zero_length', 'negative_length', 'zero_thickness', 'zero_modes', 'no_patches',
+              'patch_outside_left', 'unknown_bc', 'nan', 'string_for_double', 'double_for_int',
+              'missing_file', 'malformed_yaml'}
 BAD = {
     'zero_length': (ros_params('beam: {length: 0.0}'), [], ['beam.length', '0.0', 'allowed', '> 0']),
     'negative_length': (ros_params('beam: {length: -0.3}'), [], ['beam.length', '-0.3', 'allowed', '> 0']),
@@ -175,7 +206,8 @@ BAD = {
 
 @pytest.fixture(scope='module')
 def bad_results(tmp_path_factory):
-    """Run every bad case once, four at a time (each is a fresh interpreter)."""
+    """Run every bad case once: the SUBPROCESS ones two at a time in fresh
+    interpreters, the others in-process."""
     root = tmp_path_factory.mktemp('bad')
     jobs = {}
     for name, (text, extra, _) in BAD.items():
@@ -189,9 +221,11 @@ def bad_results(tmp_path_factory):
         elif text is not None:
             args += ['--params-file', write_params(d / 'bad.yaml', text)]
         jobs[name] = args + extra
-    with ThreadPoolExecutor(max_workers=4) as pool:
-        futures = {name: pool.submit(smartbeam, *args) for name, args in jobs.items()}
-        return {name: f.result() for name, f in futures.items()}
+    results = {name: smartbeam_inproc(*args) for name, args in jobs.items() if name not in SUBPROCESS}
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        futures = {name: pool.submit(smartbeam, *jobs[name]) for name in SUBPROCESS}
+        results.update({name: f.result() for name, f in futures.items()})
+    return results
 
 
 @pytest.mark.parametrize('case', sorted(BAD))

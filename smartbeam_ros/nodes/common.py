@@ -25,10 +25,15 @@ _PARAM_TYPES = {
 _BIG = sys.float_info.max
 
 
-def data_qos():
-    """Reliable and keep-all: in lockstep nothing may be dropped, so a slow
-    subscriber (the recorder) applies back-pressure instead of losing samples."""
+def data_qos(depth: int = 0):
+    """Reliable; keep-all for depth 0 (lockstep: nothing may be dropped, so a
+    slow subscriber applies back-pressure), keep-last ``depth`` otherwise (real
+    time: a dead or slow subscriber must never block the loop)."""
     from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
+    if depth:
+        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
     return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
@@ -38,6 +43,11 @@ def latched_qos():
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def steady_clock():
+    from rclpy.clock import Clock, ClockType
+    return Clock(clock_type=ClockType.STEADY_TIME)
 
 
 def descriptor(spec: ParamSpec):
@@ -174,10 +184,17 @@ class ArrayPublisher:
         self._msg = make_array([0.0] * dims[0][2], dims)
         self._pub = node.create_publisher(Float64MultiArray, topic, qos or data_qos())
         self.topic = topic
+        self.failures = DropCounter(node, topic)
 
     def publish(self, values) -> None:
         self._msg.data = [float(v) for v in values]
-        self._pub.publish(self._msg)
+        try:
+            self._pub.publish(self._msg)
+        except Exception as exc:  # rclpy raises RCLError when the middleware refuses
+            import rclpy
+            if not rclpy.ok():
+                raise
+            self.failures.drop(f'publish failed: {str(exc).splitlines()[0][:80]}')
 
     @property
     def publisher(self):
@@ -213,7 +230,12 @@ def run_node(name: str, summary: str, specs_fn: Callable[[], Mapping[str, ParamS
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     import rclpy
     from rclpy.executors import ExternalShutdownException
-    rclpy.init(args=argv)
+    try:
+        rclpy.init(args=argv)
+    except Exception as exc:  # e.g. an unparsable --params-file: rcl says why
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        print(f'{name}: error: {first}', file=sys.stderr, flush=True)
+        return 2
     node = None
     code = 0
     try:
@@ -227,6 +249,11 @@ def run_node(name: str, summary: str, specs_fn: Callable[[], Mapping[str, ParamS
         print(f'{name}: error: {exc}', file=sys.stderr, flush=True)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
+        code = getattr(node, 'exit_code', 0) if node is not None else 0
+    except Exception:
+        if rclpy.ok():
+            raise
+        # The context was shut down by a signal while a wait was in progress.
         code = getattr(node, 'exit_code', 0) if node is not None else 0
     finally:
         if node is not None and hasattr(node, 'close'):
@@ -243,3 +270,77 @@ def run_node(name: str, summary: str, specs_fn: Callable[[], Mapping[str, ParamS
         if rclpy.ok():
             rclpy.try_shutdown()
     return code
+
+
+class FastSpinner:
+    """Serve a node's hot subscriptions straight from a wait set.
+
+    rclpy's executor costs far more per message than the transport itself;
+    the per-sample topics are taken here directly (same callbacks, same
+    thread, each message exactly once), while services, timers and the other
+    subscriptions still go through a normal executor every ``service_period``.
+    """
+
+    def __init__(self, node, subscriptions, service_period: float = 0.01):
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+        from rclpy.signals import SignalHandlerGuardCondition
+        self.node = node
+        self.subs = list(subscriptions)
+        self._rclpy = _rclpy
+        self.wait_set = _rclpy.WaitSet(len(self.subs), 1, 0, 0, 0, 0, node.context.handle)
+        self.sigint = SignalHandlerGuardCondition(context=node.context)
+        self.executor = SingleThreadedExecutor(context=node.context)
+        self.executor.add_node(node)
+        self.service_period_ns = int(service_period * 1e9)
+        self._last_service = 0
+        self._info = {id(s): _wants_info(s.callback) for s in self.subs}
+
+    def spin_once(self, timeout_sec: float) -> None:
+        ws = self.wait_set
+        ws.clear_entities()
+        for s in self.subs:
+            ws.add_subscription(s.handle)
+        ws.add_guard_condition(self.sigint.handle)
+        if not self.node.context.ok():
+            return
+        ws.wait(int(max(timeout_sec, 0.0) * 1e9))
+        ready = ws.get_ready_entities('subscription')
+        if ready:
+            for s in self.subs:
+                if s.handle.pointer in ready:
+                    with_info = self._info[id(s)]
+                    while True:
+                        taken = s.handle.take_message(s.msg_type, s.raw)
+                        if taken is None:
+                            break
+                        if with_info:
+                            s.callback(taken[0], taken[1])
+                        else:
+                            s.callback(taken[0])
+        now = time.monotonic_ns()
+        if now - self._last_service >= self.service_period_ns and self.node.context.ok():
+            self._last_service = now
+            self.executor.spin_once(timeout_sec=0.0)
+
+    def spin(self, until=lambda: False) -> None:
+        try:
+            while self.node.context.ok() and not until():
+                self.spin_once(0.05)
+        except Exception:
+            if self.node.context.ok():
+                raise
+            # SIGINT/SIGTERM shut the context down under us: a normal stop.
+
+    def destroy(self) -> None:
+        self.sigint.destroy()
+        self.executor.shutdown(timeout_sec=0.1)
+
+
+def _wants_info(callback) -> bool:
+    import inspect
+    try:
+        inspect.signature(callback).bind(object(), object())
+        return True
+    except TypeError:
+        return False

@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import topics
 from ..runconfig import CONTROLLER_NODE, node_specs
-from .common import (ArrayPublisher, DropCounter, data_qos, declare_specs, finite_array,
+from .common import (ArrayPublisher, FastSpinner, DropCounter, data_qos, declare_specs, finite_array,
                      install_validator, run_node)
 
 SUMMARY = ('Modal vibration controller (off, pd, psmc_aac): sensor voltages in, actuator '
@@ -52,7 +52,7 @@ class ControllerNode:
                           apply=self.controller.set_params)
         self.Ns, self.Na = self.model.n_sensors, self.model.n_actuators
         self.N = self.model.n_modes
-        qos = data_qos()
+        qos = data_qos(p['qos_depth'])
         self.act_pub = ArrayPublisher(node, topics.ACTUATOR,
                                       topics.layout(topics.ACTUATOR, n_actuators=self.Na), qos)
         self.diag_pub = ArrayPublisher(node, topics.DIAGNOSTICS,
@@ -61,6 +61,9 @@ class ControllerNode:
         self.sub = node.create_subscription(Float64MultiArray, topics.SENSOR, self._on_sensor, qos)
         self.steps = 0
         node.get_logger().info(f'controller_type = {self.controller.controller_type}')
+
+    def spin(self):
+        FastSpinner(self.node, [self.sub]).spin()
 
     def _on_sensor(self, msg):
         v_s = finite_array(msg.data, self.Ns)

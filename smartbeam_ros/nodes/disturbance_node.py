@@ -14,7 +14,7 @@ import time
 
 from .. import topics
 from ..runconfig import DISTURBANCE_NODE, node_specs
-from .common import ArrayPublisher, data_qos, declare_specs, install_validator, run_node
+from .common import steady_clock, ArrayPublisher, FastSpinner, data_qos, declare_specs, install_validator, run_node
 
 SUMMARY = 'Disturbance force h(t) (impulse, sine, none) for the beam, per /clock tick or on a timer.'
 
@@ -36,14 +36,22 @@ class DisturbanceNode:
         self._force_names = set(DISTURBANCE_PARAMS)
         self.disturbance = Disturbance(self.p)
         install_validator(node, self.specs, check=self._check, apply=self._apply)
-        qos = data_qos()
+        qos = data_qos(self.p['qos_depth'])
         self.pub = ArrayPublisher(node, topics.DISTURBANCE, topics.layout(topics.DISTURBANCE), qos)
         if self.p['trigger'] == 'clock':
             self.sub = node.create_subscription(Clock, topics.CLOCK, self._on_clock, qos)
         else:
             self._t0 = None
-            self.timer = node.create_timer(1.0 / self.p['publish_rate'], self._on_timer)
+            self.timer = node.create_timer(1.0 / self.p['publish_rate'], self._on_timer,
+                                           clock=steady_clock())
         node.get_logger().info(f'disturbance: {self.disturbance.describe()}')
+
+    def spin(self):
+        if self.p['trigger'] == 'clock':
+            FastSpinner(self.node, [self.sub]).spin()
+        else:
+            import rclpy
+            rclpy.spin(self.node)
 
     def _candidate(self, changes):
         merged = dict(self.p)

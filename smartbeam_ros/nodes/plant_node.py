@@ -33,7 +33,7 @@ from .. import topics
 from ..params import ConfigError
 from ..runconfig import PLANT_NODE, PLANT_PARAMS, node_specs
 from ..simulation import sample_time_ns
-from .common import (ArrayPublisher, DropCounter, data_qos, declare_specs, finite_array,
+from .common import (ArrayPublisher, FastSpinner, DropCounter, data_qos, declare_specs, finite_array,
                      install_validator, latched_qos, run_node)
 
 STATUS_TOPIC = '/beam/plant_status'
@@ -75,7 +75,7 @@ class PlantNode:
         self.k = 0
         self.exit_code = 0
         self.done = False
-        qos = data_qos()
+        qos = data_qos(p['qos_depth'])
         self.sensor_pub = ArrayPublisher(node, topics.SENSOR,
                                          topics.layout(topics.SENSOR, n_sensors=self.Ns), qos)
         self.state_pub = ArrayPublisher(node, topics.MODAL_STATE,
@@ -245,13 +245,8 @@ class PlantNode:
             missing.append('recorder_node to report ready')
         return missing
 
-    def _spin_for(self, executor, seconds: float):
-        executor.spin_once(timeout_sec=max(seconds, 0.0))
-
     def spin(self):
-        from rclpy.executors import SingleThreadedExecutor
-        executor = SingleThreadedExecutor()
-        executor.add_node(self.node)
+        executor = FastSpinner(self.node, [self.act_sub, self.dist_sub])
         self._last_progress = time.monotonic()
         deadline = time.monotonic() + self.p['start_timeout']
         while self._rclpy.ok():
@@ -263,7 +258,7 @@ class PlantNode:
                              f'{self.p["start_timeout"]:g} s: waiting for ' + '; '.join(missing))
                 self._linger(executor)
                 return
-            self._spin_for(executor, 0.05)
+            executor.spin_once(0.05)
         self._status('running', start_wall_ns=time.time_ns())
         self._loop_started = time.monotonic()
         self.node.get_logger().info(f'graph connected; running {self.p["mode"]} at {self.rate:g} Hz'
@@ -278,12 +273,12 @@ class PlantNode:
         # Keep serving briefly so the latched status reaches late readers.
         end = time.monotonic() + 0.3
         while self._rclpy.ok() and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.05)
+            executor.spin_once(0.05)
 
     def _spin_lockstep(self, executor):
         self._publish_sample()
         while self._rclpy.ok() and not self.done:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(0.1)
             if self.done:
                 break
             waited = time.monotonic() - self._last_publish
@@ -307,7 +302,7 @@ class PlantNode:
                 remaining = next_tick - time.monotonic_ns()
                 if remaining <= 0:
                     break
-                executor.spin_once(timeout_sec=remaining / 1e9)
+                executor.spin_once(remaining / 1e9)
             now = time.monotonic_ns()
             if self.n_actuator < self.k + 1:
                 self.deadline_misses += 1

@@ -19,7 +19,7 @@ import time
 from .. import topics
 from ..params import ConfigError
 from ..runconfig import RECORDER_NODE, node_specs
-from .common import data_qos, declare_specs, install_validator, latched_qos, run_node
+from .common import FastSpinner, steady_clock, data_qos, declare_specs, install_validator, latched_qos, run_node
 from .plant_node import RECORDER_STATUS_TOPIC, STATUS_TOPIC
 
 SUMMARY = 'Records the beam topics into a rosbag2-compatible MCAP bag directory.'
@@ -60,7 +60,7 @@ class RecorderNode:
                                 chunk_duration=p['chunk_duration'], metadata=run_config)
         self.counts = {}
         self.subs = []
-        qos = data_qos()
+        qos = data_qos(p['qos_depth'])
         for name in p['topics']:
             type_name = topics.TOPIC_TYPES[name]
             self.writer.add_topic(name, type_name, qos=qos)
@@ -68,6 +68,10 @@ class RecorderNode:
             sub = node.create_subscription(message_class(type_name), name, self._callback(name),
                                            qos, raw=True)
             self.subs.append((name, sub))
+        from rosgraph_msgs.msg import Clock
+        self._use_sim_time = bool(node.get_parameter('use_sim_time').value)
+        self._sim_ns = 0
+        self.clock_sub = node.create_subscription(Clock, topics.CLOCK, self._on_clock, qos)
         self.ready_pub = node.create_publisher(String, RECORDER_STATUS_TOPIC, latched_qos())
         self.status_sub = node.create_subscription(String, STATUS_TOPIC, self._on_status, latched_qos())
         self._String = String
@@ -75,16 +79,25 @@ class RecorderNode:
         self.plant_status = None
         self.exit_code = 0
         self.closed = False
-        self.ready_timer = node.create_timer(0.05, self._check_ready)
+        # Steady clock: with use_sim_time the ROS clock stands still until the
+        # plant starts, and the plant waits for this very check.
+        self.ready_timer = node.create_timer(0.05, self._check_ready, clock=steady_clock())
         node.get_logger().info(f'recording {", ".join(p["topics"])} to {p["output"]}')
 
     def _callback(self, name):
-        writer, counts, clock = self.writer, self.counts, self.node.get_clock()
+        writer, counts = self.writer, self.counts
 
         def on_message(data, info):
             counts[name] += 1
-            writer.write(name, data, clock.now().nanoseconds, info['source_timestamp'])
+            writer.write(name, data, self._now_ns(), info['source_timestamp'])
         return on_message
+
+    def _on_clock(self, msg):
+        self._sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+    def _now_ns(self) -> int:
+        # Receive time, as rosbag2 stamps it: simulated with use_sim_time, else wall clock.
+        return self._sim_ns if self._use_sim_time else time.time_ns()
 
     def _check_ready(self):
         if self.ready:
@@ -106,11 +119,9 @@ class RecorderNode:
 
     def spin(self):
         import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        executor = SingleThreadedExecutor()
-        executor.add_node(self.node)
+        executor = FastSpinner(self.node, [self.clock_sub] + [sub for _, sub in self.subs])
         while rclpy.ok() and self.plant_status is None:
-            executor.spin_once(timeout_sec=0.1)
+            executor.spin_once(0.1)
         if self.plant_status is None:
             return
         # Drain: in lockstep every per-sample topic ends with exactly `steps` messages.
@@ -119,7 +130,7 @@ class RecorderNode:
         deadline = time.monotonic() + 10.0
         last_total, idle_since = -1, time.monotonic()
         while rclpy.ok() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.02)
+            executor.spin_once(0.02)
             total = sum(self.counts.values())
             if lockstep and all(self.counts[t] >= steps for t in self.counts if t in _PER_SAMPLE):
                 break

@@ -1,0 +1,208 @@
+"""The ROS 2 graph (four node processes) against the in-process oracle.
+
+Every test runs its nodes with loopback discovery and its own ROS domain,
+and stops every process it started, also when it fails.
+"""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from smartbeam_ros import topics
+from smartbeam_ros.bag import BagReader
+from smartbeam_ros.cli_simulate import simulate_config
+from smartbeam_ros.graph import Graph, ros_env, run_graph
+from smartbeam_ros.runconfig import (CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE,
+                                     build_run_config)
+
+CASES = [(c, d) for c in ('off', 'pd', 'psmc_aac') for d in ('impulse', 'sine')]
+
+
+def _state(bag):
+    _, a = BagReader(str(bag)).arrays(topics.MODAL_STATE)
+    return a
+
+
+@pytest.mark.parametrize('controller,disturbance', CASES)
+def test_lockstep_modal_state_equals_simulation(controller, disturbance, tmp_path, ros_domain):
+    # 1.2 s covers the impulse's rising edge, its end at 1 s and the free decay after it.
+    duration = 1.2 if disturbance == 'impulse' else 0.4
+    cfg = build_run_config(controller, disturbance, duration=duration)
+    status = run_graph(cfg, str(tmp_path / 'bag'), domain_id=ros_domain)
+    assert status['ok'], status['errors']
+    got = _state(tmp_path / 'bag')
+    ref, _ = simulate_config(cfg)
+    expected = np.hstack([ref.q, ref.qdot])
+    assert got.shape == expected.shape == (cfg.n_steps, 4)
+    assert np.max(np.abs(got - expected)) <= 1e-12
+    # The graph really controlled the beam: actuator stream equals the oracle's too.
+    _, va = BagReader(str(tmp_path / 'bag')).arrays(topics.ACTUATOR)
+    np.testing.assert_allclose(va, ref.v_a, rtol=0, atol=1e-9)
+    if controller != 'off':
+        assert np.max(np.abs(va)) > 1.0
+
+
+def _node_pids(domain: int) -> list[int]:
+    """Processes on this machine that are smartbeam nodes in the given domain."""
+    pids = []
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f'/proc/{entry}/cmdline', 'rb') as f:
+                cmd = f.read().decode(errors='replace')
+            with open(f'/proc/{entry}/environ', 'rb') as f:
+                env = f.read().decode(errors='replace').split('\0')
+        except OSError:
+            continue
+        if 'smartbeam_ros' in cmd and f'ROS_DOMAIN_ID={domain}' in env and '_node' in cmd:
+            pids.append(int(entry))
+    return pids
+
+
+def _cli(*args, **kw):
+    return subprocess.Popen([sys.executable, '-m', 'smartbeam_ros.cli', *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_smartbeam_run_cli_records_complete_bag(tmp_path, ros_domain):
+    out = tmp_path / 'run'
+    p = _cli('run', '--controller', 'psmc_aac', '--disturbance', 'impulse', '--duration', '0.3',
+             '--out', str(out), '--json', '--domain-id', str(ros_domain))
+    stdout, stderr = p.communicate(timeout=120)
+    assert p.returncode == 0, stderr
+    report = json.loads(stdout)
+    assert report['ok'] and report['controller'] == 'psmc_aac'
+    assert len(report['metrics']['q_rms']) == 2
+    reader = BagReader(str(out))
+    assert not reader.truncated
+    for topic in topics.RECORDED_TOPICS:
+        assert reader.arrays(topic)[1].shape[0] == 300
+    assert _node_pids(ros_domain) == []
+    # An existing output is refused, never mixed.
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '0.1',
+             '--out', str(out), '--domain-id', str(ros_domain))
+    _, stderr = p.communicate(timeout=60)
+    assert p.returncode == 2
+    assert len(stderr.strip().splitlines()) == 1 and 'already exists' in stderr
+
+
+def test_smartbeam_run_ctrl_c_stops_every_process(tmp_path, ros_domain):
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '120',
+             '--out', str(tmp_path / 'long'), '--domain-id', str(ros_domain))
+    try:
+        deadline = time.monotonic() + 60
+        while len(_node_pids(ros_domain)) < 4 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert len(_node_pids(ros_domain)) == 4
+        mcap = tmp_path / 'long' / 'long_0.mcap'
+        while not mcap.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(3.0)  # let the plant run a while
+        p.send_signal(signal.SIGINT)
+        p.communicate(timeout=60)
+        assert p.returncode != 0
+        assert _node_pids(ros_domain) == []
+        # The bag was closed cleanly by the recorder on SIGINT.
+        assert not BagReader(str(tmp_path / 'long')).truncated
+    finally:
+        if p.poll() is None:
+            p.kill()
+        for pid in _node_pids(ros_domain):
+            os.kill(pid, signal.SIGKILL)
+
+
+def _start_graph(cfg, tmp_path, domain, extra):
+    params = str(tmp_path / 'params.yaml')
+    cfg.write_node_params(params, extra)
+    graph = Graph(ros_env(domain), str(tmp_path))
+    args = ['--ros-args', '--params-file', params]
+    lines = []
+    graph.start('recorder_node', args, RECORDER_NODE)
+    graph.start('controller_node', args, CONTROLLER_NODE)
+    graph.start('disturbance_node', args, DISTURBANCE_NODE)
+    plant = graph.start('plant_node', args, PLANT_NODE, on_line=lines.append)
+    return graph, plant, lines, args
+
+
+def _wait_progress(lines, k, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in list(lines):
+            if line.startswith('progress ') and int(line.split()[1].split('/')[0]) >= k:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f'plant did not reach step {k}: {lines[-3:]}')
+
+
+def test_lockstep_reports_a_node_that_stops_answering(tmp_path, ros_domain):
+    cfg = build_run_config('pd', 'impulse', duration=60.0)
+    lockstep = {CONTROLLER_NODE: {'use_sim_time': True}, DISTURBANCE_NODE: {'use_sim_time': True},
+                PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.1,
+                             'step_timeout': 1.0},
+                RECORDER_NODE: {'use_sim_time': True, 'output': str(tmp_path / 'bag')}}
+    graph, plant, lines, _ = _start_graph(cfg, tmp_path, ros_domain, lockstep)
+    try:
+        _wait_progress(lines, 200)
+        controller = next(p for p in graph.procs if p.name == CONTROLLER_NODE)
+        controller.popen.kill()
+        start = time.monotonic()
+        plant.popen.wait(timeout=20)
+        assert plant.popen.returncode == 1
+        assert time.monotonic() - start < 10
+        log = open(plant.log_path).read()
+        assert 'no answer from controller_node' in log and 'step_timeout = 1 s' in log
+        assert 'Traceback' not in log
+        recorder = next(p for p in graph.procs if p.name == RECORDER_NODE)
+        recorder.popen.wait(timeout=20)
+    finally:
+        graph.stop()
+    reader = BagReader(str(tmp_path / 'bag'))
+    assert reader.arrays(topics.MODAL_STATE)[1].shape[0] >= 200
+
+
+def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
+    cfg = build_run_config('pd', 'sine', duration=6.0, mode='realtime')
+    realtime = {CONTROLLER_NODE: {'use_sim_time': False, 'qos_depth': 1000},
+                DISTURBANCE_NODE: {'trigger': 'timer', 'publish_rate': 1000.0, 'qos_depth': 1000},
+                PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.1,
+                             'watchdog_timeout': 0.05, 'qos_depth': 1000},
+                RECORDER_NODE: {'output': str(tmp_path / 'bag'), 'qos_depth': 1000}}
+    graph, plant, lines, args = _start_graph(cfg, tmp_path, ros_domain, realtime)
+    try:
+        _wait_progress(lines, 1500)
+        controller = next(p for p in graph.procs if p.name == CONTROLLER_NODE)
+        controller.popen.kill()
+        controller.popen.wait()
+        _wait_progress(lines, 2500)
+        graph.start('controller_node', args, 'controller_node_2')
+        plant.popen.wait(timeout=60)
+        recorder = next(p for p in graph.procs if p.name == RECORDER_NODE)
+        recorder.popen.wait(timeout=30)
+    finally:
+        graph.stop()
+    log = open(plant.log_path).read()
+    assert plant.popen.returncode == 0, log[-500:]
+    assert 'watchdog: no /beam/actuator_voltage' in log
+    assert 'watchdog: commands are back' in log
+    stats = json.loads(next(l for l in lines if l.startswith('stats '))[6:])
+    assert stats['realtime']['watchdog_trips'] >= 1
+    assert stats['realtime']['deadline_misses'] >= 100  # the killed controller's gap
+    reader = BagReader(str(tmp_path / 'bag'))
+    assert not reader.truncated
+    _, va = reader.arrays(topics.ACTUATOR)
+    _, state = reader.arrays(topics.MODAL_STATE)
+    assert state.shape[0] == 6000
+    assert va.shape[0] > 3000  # both controllers' commands are in the bag
+    from rosbags.rosbag2 import Reader
+    with Reader(str(tmp_path / 'bag')) as r:
+        assert r.message_count == sum(reader_counts(reader).values())
+
+
+def reader_counts(reader):
+    return {t: reader.arrays(t)[1].shape[0] for t in reader.topics}
