@@ -54,7 +54,7 @@ Choices where the paper is open (defaults):
   sine is beyond it at any horizon long enough to be useful.
 - ``aac.rewindow = reset``: the only policy whose bound does not depend on the
   closed loop (|W| <= TV(e over one window)/Q). ``keep`` and ``carry`` were
-  measured to drift linearly over 600 s under the persistent 20 Hz sine.
+  measured to drift linearly over 600 s under the persistent 20 Hz sine (Q = 75).
 - Q, beta, U, gains: the paper's numbers, read in mass-normalised modal units.
   With Q = 75 the compensator is tiny there (xi_hat ~ 1e-5 against a modal load
   of ~0.7): the update has no T factor and e is ~1e-4, so W ~ e/Q.

@@ -14,7 +14,8 @@ Definitions (per mode i unless stated):
   |q_i| > 2 % of q_peak_i, minus end_time. 0.0 when |q_i| never exceeds the
   band after end_time (or q_peak_i = 0). None when the last sample of the
   record is still outside the band (not settled within the record), when the
-  record ends before end_time, or for a persistent disturbance.
+  record ends before end_time, or for a persistent disturbance. Rounded to 1 ns
+  (sample times are integer nanoseconds).
 - steady_state_amplitude: for a persistent disturbance (period not None), max
   |q_i| over the last n whole periods of the record, n = min(5, number of whole
   periods after the disturbance start); None when not even one whole period is
@@ -70,7 +71,7 @@ def settling_times(t: np.ndarray, q: np.ndarray, end_time: float | None) -> list
             out.append(0.0)
             continue
         last = int(np.flatnonzero(outside)[-1])
-        out.append(None if last == len(t) - 1 else float(max(0.0, t[last] - end_time)))
+        out.append(None if last == len(t) - 1 else round(max(0.0, float(t[last] - end_time)), 9))
     return out
 
 

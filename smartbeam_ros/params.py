@@ -13,10 +13,30 @@ rclpy does (``beam: {length: 0.3}`` -> ``beam.length``).
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
 import yaml
+
+
+class _Loader(yaml.SafeLoader):
+    """YAML 1.2 floats: ``193e9`` and ``1e-3`` are numbers, as rcl's parser reads
+    them (PyYAML's YAML 1.1 resolver would make them strings)."""
+
+
+_Loader.add_implicit_resolver(
+    'tag:yaml.org,2002:float',
+    re.compile(r"^(?:[-+]?[0-9][0-9_]*\.[0-9_]*(?:[eE][-+]?[0-9]+)?"
+               r"|[-+]?[0-9][0-9_]*[eE][-+]?[0-9]+"
+               r"|[-+]?\.[0-9_]+(?:[eE][-+]?[0-9]+)?"
+               r"|[-+]?\.(?:inf|Inf|INF)"
+               r"|\.(?:nan|NaN|NAN))$"),
+    list('-+0123456789.'))
+
+
+def yaml_load(stream):
+    return yaml.load(stream, Loader=_Loader)
 
 
 class ConfigError(ValueError):
@@ -181,15 +201,11 @@ def _node_keys(node_name: str | None) -> list[str]:
     return keys
 
 
-def load_param_file(path: str, node_names: Sequence[str] | None = None) -> dict[str, Any]:
-    """Flat parameters from one ROS 2 parameter file for the given node names.
-
-    ``/**`` applies to every node; a node's own section comes after and wins.
-    With ``node_names`` None, every section is merged (file order).
-    """
+def _sections(path: str) -> list[tuple[str, dict[str, Any]]]:
+    """(section key, flat parameters) of one ROS 2 parameter file, in file order."""
     try:
         with open(path, encoding='utf-8') as f:
-            doc = yaml.safe_load(f)
+            doc = yaml_load(f)
     except FileNotFoundError:
         raise ConfigError(f'{path}: parameter file not found') from None
     except IsADirectoryError:
@@ -201,7 +217,7 @@ def load_param_file(path: str, node_names: Sequence[str] | None = None) -> dict[
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f'{path}: cannot read ({exc.__class__.__name__})') from None
     if doc is None:
-        return {}
+        return []
     if not isinstance(doc, dict):
         raise ConfigError(f'{path}: a ROS 2 parameter file maps node names to '
                           f'{{ros__parameters: ...}}, got {type(doc).__name__}')
@@ -215,6 +231,10 @@ def load_param_file(path: str, node_names: Sequence[str] | None = None) -> dict[
         if not isinstance(params, dict):
             raise ConfigError(f'{path}: {key}.ros__parameters is not a mapping')
         sections.append((str(key), flatten(params)))
+    return sections
+
+
+def _merge(sections, node_names: Sequence[str] | None) -> dict[str, Any]:
     out: dict[str, Any] = {}
     if node_names is None:
         for _, p in sections:
@@ -223,7 +243,8 @@ def load_param_file(path: str, node_names: Sequence[str] | None = None) -> dict[
     wanted: list[str] = []
     for n in node_names:
         wanted += _node_keys(n)
-    # '/**' first, then node sections, each in file order.
+    # As rcl: wildcard sections first, then the node's own sections, each in
+    # file order, so a node section wins over '/**' even from an earlier file.
     for key, p in sections:
         if key == '/**':
             out.update(p)
@@ -233,12 +254,23 @@ def load_param_file(path: str, node_names: Sequence[str] | None = None) -> dict[
     return out
 
 
+def load_param_file(path: str, node_names: Sequence[str] | None = None) -> dict[str, Any]:
+    """Flat parameters from one ROS 2 parameter file for the given node names.
+
+    ``/**`` applies to every node; a node's own section comes after and wins.
+    With ``node_names`` None, every section is merged (file order).
+    """
+    return _merge(_sections(path), node_names)
+
+
 def load_param_files(paths: Sequence[str], node_names: Sequence[str] | None = None) -> dict[str, Any]:
-    """Later files override earlier ones, as with repeated --params-file."""
-    out: dict[str, Any] = {}
+    """What rclpy gives a node started with these --params-file arguments: later
+    files win within each level, and the node's own sections win over every
+    file's ``/**``."""
+    sections = []
     for p in paths or ():
-        out.update(load_param_file(p, node_names))
-    return out
+        sections += _sections(p)
+    return _merge(sections, node_names)
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -247,7 +279,7 @@ def parse_override(text: str) -> tuple[str, Any]:
         raise ConfigError(f'override {text!r} is invalid; allowed: name:=value')
     name, raw = text.split(':=', 1)
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ''
+        value = yaml_load(raw) if raw.strip() else ''
     except yaml.YAMLError:
         raise ConfigError(f'override {text!r}: value is not valid YAML') from None
     return name.strip(), value

@@ -82,6 +82,10 @@ class RecorderNode:
         # Steady clock: with use_sim_time the ROS clock stands still until the
         # plant starts, and the plant waits for this very check.
         self.ready_timer = node.create_timer(0.05, self._check_ready, clock=steady_clock())
+        # Writes close a chunk every chunk_duration; this also bounds the loss
+        # by wall time when the topics go quiet.
+        self.flush_timer = node.create_timer(p['chunk_duration'], self._flush_idle,
+                                             clock=steady_clock())
         node.get_logger().info(f'recording {", ".join(p["topics"])} to {p["output"]}')
 
     def _callback(self, name):
@@ -108,6 +112,10 @@ class RecorderNode:
             msg.data = 'ready'
             self.ready_pub.publish(msg)
             self.node.get_logger().info('all recorded topics connected')
+
+    def _flush_idle(self):
+        if not self.closed and self.writer.message_count > self.writer.flushed_message_count:
+            self.writer.flush()
 
     def _on_status(self, msg):
         try:
