@@ -98,7 +98,8 @@ def generate() -> str:
         if len(nodes) == 1:
             title = f'`{nodes[0]}`'
         else:
-            title = ' and '.join(f'`{n}`' for n in nodes) + ' (each node has its own copy)'
+            names = [f'`{n}`' for n in nodes]
+            title = ', '.join(names[:-1]) + ' and ' + names[-1] + ' (each node has its own copy)'
         out.append(f'#### {title}')
         out.append('')
         out.append('| name | default | unit | allowed | description |')

@@ -64,6 +64,30 @@ class SimResult:
         return compute_metrics(self.t, self.q, self.v_a, self.disturbance, self.voltage_limit)
 
 
+class DiscretePlant:
+    """The plant's side of the loop, shared by simulate() and plant_node so both
+    compute bit-identical states: x = [q; qdot], exact ZOH step."""
+
+    def __init__(self, model, rate: float):
+        self.model = model
+        self.N, self.Na = model.n_modes, model.n_actuators
+        self.Ad, Bd = model.discretize(1.0 / rate)
+        self.Bv = np.ascontiguousarray(Bd[:, :self.Na])
+        self.bh = np.ascontiguousarray(Bd[:, self.Na])
+        self.alpha = model.alpha
+        self.x = np.zeros(2 * self.N)
+
+    def reset(self) -> None:
+        self.x = np.zeros(2 * self.N)
+
+    def sensor_voltages(self) -> np.ndarray:
+        return self.alpha @ self.x[:self.N]
+
+    def advance(self, v_a, h: float) -> None:
+        """x(k+1) = Ad x(k) + Bd [v_a(k); h(k)], both held over the period."""
+        self.x = self.Ad @ self.x + self.Bv @ v_a + self.bh * h
+
+
 def _check_positive(name: str, value) -> float:
     ok = (isinstance(value, numbers.Real) and not isinstance(value, bool)
           and math.isfinite(value) and value > 0)
@@ -72,8 +96,14 @@ def _check_positive(name: str, value) -> float:
     return float(value)
 
 
-def simulate(plant, controller, disturbance, rate: float, duration: float) -> SimResult:
-    """Run the closed loop (module docstring) for round(duration * rate) samples."""
+def simulate(plant, controller, disturbance, rate: float, duration: float,
+             events: dict | None = None) -> SimResult:
+    """Run the closed loop (module docstring) for round(duration * rate) samples.
+
+    ``events`` maps a sample index k to parameter changes applied with
+    ``controller.set_params`` just before sample k (a mid-run switch, as the
+    parameter service does it on a running controller_node).
+    """
     rate = _check_positive('rate', rate)
     duration = _check_positive('duration', duration)
     K = int(round(duration * rate))
@@ -85,9 +115,8 @@ def simulate(plant, controller, disturbance, rate: float, duration: float) -> Si
         raise ConfigError(f'rate = {rate:g} Hz does not match the controller sample period '
                           f'{controller.sample_period!r} s; allowed: rate = 1 / sample period')
     N, Na, Ns = plant.n_modes, plant.n_actuators, plant.n_sensors
-    Ad, Bd = plant.discretize(T)
-    Bv, bh = np.ascontiguousarray(Bd[:, :Na]), np.ascontiguousarray(Bd[:, Na])
-    alpha = plant.alpha
+    stepper = DiscretePlant(plant, rate)
+    events = dict(events or {})
     t_ns = np.array([sample_time_ns(k, rate) for k in range(K)], dtype=np.int64)
     t = t_ns * 1e-9
     h = np.array([disturbance.value(float(tk)) for tk in t])
@@ -96,17 +125,19 @@ def simulate(plant, controller, disturbance, rate: float, duration: float) -> Si
     VA = np.empty((K, Na))
     D = np.empty((K, len(DIAGNOSTIC_ROWS), controller.n_modes))
     controller.reset()
-    x = np.zeros(2 * N)
     step = controller.step
     t0 = time.perf_counter()
     for k in range(K):
-        X[k] = x
-        v_s = alpha @ x[:N]
+        if k in events:
+            controller.set_params(events[k])
+        X[k] = stepper.x
+        v_s = stepper.sensor_voltages()
         VS[k] = v_s
         v_a = step(v_s)
         VA[k] = v_a
         D[k] = controller._diag  # replaced (not mutated) by every step, so no copy needed
-        x = Ad @ x + Bv @ v_a + bh * h[k]
+        stepper.advance(v_a, h[k])
+    x = stepper.x
     wall = time.perf_counter() - t0
     return SimResult(
         t=t, q=X[:, :N].copy(), qdot=X[:, N:].copy(), v_s=VS, v_a=VA, h=h,

@@ -817,6 +817,33 @@ def spillover(rows: list[dict]) -> dict | None:
             if r.get('stability'):
                 entry.setdefault('stability', {})[c] = r['stability']
         out['per_disturbance'].append(entry)
+    worst = None
+    for e in out['per_disturbance']:
+        for c, r in e['ratios_to_open_loop'].items():
+            for j, x in enumerate(r['q_rms']):
+                if x is not None and (worst is None or x > worst[0]):
+                    worst = (x, e['disturbance'], c, nc + 1 + j)
+    radii = [st['spectral_radius'] for e in out['per_disturbance']
+             for st in (e.get('stability') or {}).values() if st and 'spectral_radius' in st]
+    text = []
+    if worst is not None:
+        who = [worst[2]]
+        for e in out['per_disturbance']:
+            for c, r in e['ratios_to_open_loop'].items():
+                x = r['q_rms'][worst[3] - nc - 1]
+                if e['disturbance'] == worst[1] and c != worst[2] and x is not None \
+                        and abs(x / worst[0] - 1.0) < 0.01:
+                    who.insert(0, c)
+        names = ' and '.join(CONTROLLER_NAMES.get(c, c) for c in who)
+        word = ('raise' if len(who) > 1 else 'raises') if worst[0] > 1 else ('lower' if len(who) > 1 else 'lowers')
+        text.append(f'Largest effect on an unmodelled mode: under {worst[1]}, {names} {word} the q_rms '
+                    f'of mode {worst[3]} to {worst[0]:.3g} times the open loop\'s')
+    if radii:
+        rho = max(radii)
+        text.append(f'the sampled closed loop on the {npl}-mode plant has spectral radius {rho:.4f} '
+                    + ('< 1, so spillover degrades but does not destabilise it at these gains'
+                       if rho < 1 else '>= 1: spillover destabilises it'))
+    out['summary'] = ('; '.join(text) + '.') if text else ''
     return out
 
 
@@ -985,6 +1012,8 @@ def render_report(summary: dict, rows: list[dict]) -> str:
           'The estimate q_hat = alpha_c^+ v_s sees them (observation spillover: q_hat = C q with C = '
           + _matrix(sp['observation_coupling']) + ') and v_a = mu_c^+ u drives them (control spillover: '
           'plant modal force = ' + _matrix(sp['control_coupling']) + ' u).\n')
+        if sp.get('summary'):
+            w(sp['summary'] + '\n')
         for e in sp['per_disturbance']:
             for c, r in e['ratios_to_open_loop'].items():
                 stab = (e.get('stability') or {}).get(c) or {}

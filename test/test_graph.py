@@ -167,7 +167,7 @@ def test_lockstep_reports_a_node_that_stops_answering(tmp_path, ros_domain):
 
 
 def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
-    cfg = build_run_config('pd', 'sine', duration=6.0, mode='realtime')
+    cfg = build_run_config('pd', 'sine', duration=8.0, mode='realtime')
     realtime = {CONTROLLER_NODE: {'use_sim_time': False, 'qos_depth': 1000},
                 DISTURBANCE_NODE: {'trigger': 'timer', 'publish_rate': 1000.0, 'qos_depth': 1000},
                 PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.1,
@@ -197,7 +197,7 @@ def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
     assert not reader.truncated
     _, va = reader.arrays(topics.ACTUATOR)
     _, state = reader.arrays(topics.MODAL_STATE)
-    assert state.shape[0] == 6000
+    assert state.shape[0] == 8000
     assert va.shape[0] > 3000  # both controllers' commands are in the bag
     from rosbags.rosbag2 import Reader
     with Reader(str(tmp_path / 'bag')) as r:
@@ -206,3 +206,69 @@ def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
 
 def reader_counts(reader):
     return {t: reader.arrays(t)[1].shape[0] for t in reader.topics}
+
+
+def test_switching_mid_run_through_the_parameter_service(tmp_path, ros_domain):
+    """A second rclpy node changes a gain and then controller_type on the running
+    controller_node; each change takes effect at one sample, and the recorded
+    run equals the oracle with the same changes at those samples."""
+    import rclpy
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    from smartbeam_ros.simulation import simulate
+
+    cfg = build_run_config('pd', 'sine', duration=3.0)
+    lockstep = {CONTROLLER_NODE: {'use_sim_time': True}, DISTURBANCE_NODE: {'use_sim_time': True},
+                PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.05},
+                RECORDER_NODE: {'use_sim_time': True, 'output': str(tmp_path / 'bag')}}
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    node = rclpy.create_node('switcher', context=ctx)
+    from rclpy.executors import SingleThreadedExecutor
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    client = node.create_client(SetParameters, '/controller_node/set_parameters')
+    graph, plant, lines, _ = _start_graph(cfg, tmp_path, ros_domain, lockstep)
+
+    def call(name, value):
+        req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
+        future = client.call_async(req)
+        deadline = time.monotonic() + 20
+        while not future.done() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        assert future.done()
+        return future.result().results[0]
+
+    try:
+        deadline = time.monotonic() + 30
+        while not client.service_is_ready() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        _wait_progress(lines, 600)
+        assert call('pd.kd', [50.0]).successful
+        _wait_progress(lines, 1600)
+        rejected = call('controller_type', 'nonsense')
+        assert not rejected.successful and 'controller_type' in rejected.reason
+        assert call('controller_type', 'off').successful
+        plant.popen.wait(timeout=60)
+        next(p for p in graph.procs if p.name == RECORDER_NODE).popen.wait(timeout=30)
+    finally:
+        graph.stop()
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        ctx.try_shutdown()
+    reader = BagReader(str(tmp_path / 'bag'))
+    _, va = reader.arrays(topics.ACTUATOR)
+    _, state = reader.arrays(topics.MODAL_STATE)
+    # The gain change: the first sample where the commands leave the kd = 100 run.
+    plain, _ = simulate_config(cfg)
+    s1 = int(np.argmax(np.any(np.abs(va - plain.v_a) > 1e-9, axis=1)))
+    # The switch to off: every command from one sample on is exactly zero.
+    nonzero = np.flatnonzero(np.any(va != 0.0, axis=1))
+    s2 = int(nonzero[-1]) + 1
+    assert 600 <= s1 < s2 < cfg.n_steps
+    assert np.all(va[s2:] == 0.0) and np.all(np.any(va[s1:s2] != 0.0, axis=1))
+    oracle = simulate(cfg.build_plant(), cfg.build_controller(), cfg.build_disturbance(),
+                      cfg.sample_rate, cfg.duration,
+                      events={s1: {'pd.kd': [50.0]}, s2: {'controller_type': 'off'}})
+    assert np.max(np.abs(state - np.hstack([oracle.q, oracle.qdot]))) <= 1e-12
+    np.testing.assert_allclose(va, oracle.v_a, rtol=0, atol=1e-9)

@@ -93,6 +93,8 @@ def test_node_starts_and_stops_cleanly(exe, params, tester, ros_domain, tmp_path
     proc = Proc(exe, ['--ros-args'] + params, ros_domain, tmp_path)
     try:
         wait_node(tester, exe, proc)
+        # The node is in the graph as soon as it exists; wait until it is set up.
+        assert spin_until(tester, lambda: '[INFO]' in proc.text() or proc.popen.poll() is not None)
     finally:
         code = proc.stop()
     out = proc.text()

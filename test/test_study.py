@@ -410,3 +410,49 @@ def test_graph_study_of_two_runs_equals_the_in_process_one(capsys, tmp_path, ros
         for key in ('q_peak', 'q_rms', 'v_peak', 'v_rms'):
             assert close(a['metrics'][key], b['metrics'][key], rel=1e-9), (a['name'], key)
     assert (tmp_path / 'graph' / 'report.md').exists()
+
+
+def _sim_rows(study_name, duration=0.3):
+    """Rows as run_study builds them, from in-process simulations (no bags)."""
+    from smartbeam_ros.cli_simulate import simulate_config
+    study = st.load_study(study_name)
+    rows = []
+    for spec, c in zip(study.runs, st.build_configs(study)):
+        c.duration = duration
+        _, metrics = simulate_config(c)
+        rows.append({'name': spec.name, 'controller': c.controller, 'disturbance': spec.disturbance,
+                     'disturbance_kind': c.build_disturbance().kind,
+                     'disturbance_info': c.build_disturbance().describe(), 'sample_rate': c.sample_rate,
+                     'n_modes_plant': c.plant['beam.num_modes'],
+                     'n_modes_controller': c.controller_params['beam.num_modes'],
+                     'metrics': metrics, 'diagnostics': None,
+                     'stability': st._stability(c.plant, c.controller_params, c.sample_rate),
+                     '_plant_params': c.plant, '_controller_params': c.controller_params,
+                     '_disturbance_params': c.disturbance_params})
+    return rows
+
+
+def test_mismatch_summary_says_what_the_stiffness_error_changes():
+    rows = _sim_rows('model_mismatch')
+    mis = st.model_mismatch(rows)
+    assert list(mis['differences']) == ['beam.youngs_modulus']
+    assert mis['loop_unchanged'] is True and mis['alpha_rel_diff'] < 1e-12 and mis['mu_rel_diff'] < 1e-12
+    assert close(mis['frequency_ratio'], [math.sqrt(1.1)] * 2, rel=1e-9)
+    assert 'use only alpha and mu' in mis['summary']
+    assert st.model_mismatch(_sim_rows('paper', 0.05)) is None and st.spillover(rows) is None
+
+
+def test_spillover_summary():
+    rows = _sim_rows('spillover')
+    sp = st.spillover(rows)
+    assert sp['plant_modes'] == 4 and sp['controller_modes'] == 2
+    assert len(sp['uncontrolled_frequencies_hz']) == 2
+    by = {e['disturbance']: e for e in sp['per_disturbance']}
+    sine = by['sine']['ratios_to_open_loop']['pd']['q_rms']
+    assert len(sine) == 2 and sine[0] > 1.0  # control spillover excites mode 3 under the sine
+    assert by['sine']['stability']['pd']['stable'] is True
+    assert 'mode 3' in sp['summary'] and 'spectral radius' in sp['summary']
+    # PSMC == PD in the linear region, on the 4-mode plant as well
+    v = st.evaluate_claims(rows)
+    assert v['claim2']['reproduced'] is True
+    assert v['claim1']['results'][0]['outcome'] == 'comparable'

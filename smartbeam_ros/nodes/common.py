@@ -161,8 +161,8 @@ def finite_array(values, expected_len: int):
 class DropCounter:
     """Counts malformed input and warns at most once per ``period`` seconds."""
 
-    def __init__(self, node, topic: str, period: float = 2.0):
-        self.node, self.topic, self.period = node, topic, period
+    def __init__(self, node, topic: str, period: float = 2.0, what: str = 'dropped malformed message on'):
+        self.node, self.topic, self.period, self.what = node, topic, period, what
         self.count = 0
         self._last = -math.inf
 
@@ -172,7 +172,7 @@ class DropCounter:
         if now - self._last >= self.period:
             self._last = now
             self.node.get_logger().warning(
-                f'dropped malformed message on {self.topic} ({why}); {self.count} dropped so far')
+                f'{self.what} {self.topic} ({why}); {self.count} so far')
 
 
 class ArrayPublisher:
@@ -184,7 +184,7 @@ class ArrayPublisher:
         self._msg = make_array([0.0] * dims[0][2], dims)
         self._pub = node.create_publisher(Float64MultiArray, topic, qos or data_qos())
         self.topic = topic
-        self.failures = DropCounter(node, topic)
+        self.failures = DropCounter(node, topic, what='could not publish on')
 
     def publish(self, values) -> None:
         self._msg.data = [float(v) for v in values]

@@ -58,6 +58,7 @@ class ControllerNode:
         self.diag_pub = ArrayPublisher(node, topics.DIAGNOSTICS,
                                        topics.layout(topics.DIAGNOSTICS, n_modes=self.N), qos)
         self.drops = DropCounter(node, topics.SENSOR)
+        self.failures = DropCounter(node, topics.ACTUATOR, what='control step failed for')
         self.sub = node.create_subscription(Float64MultiArray, topics.SENSOR, self._on_sensor, qos)
         self.steps = 0
         node.get_logger().info(f'controller_type = {self.controller.controller_type}')
@@ -70,9 +71,12 @@ class ControllerNode:
         if v_s is None:
             self.drops.drop(f'expected {self.Ns} finite values, got {len(msg.data)}')
             return
-        v_a = self.controller.step(np.asarray(v_s))
-        if not np.all(np.isfinite(v_a)):  # belt and braces: never command NaN
-            self.drops.drop('controller produced a non-finite command; sent zeros')
+        try:
+            v_a = self.controller.step(np.asarray(v_s))
+        except ValueError as exc:
+            # An unstable loop overflowing: command zero rather than NaN or
+            # nothing (in lockstep the plant waits for an answer).
+            self.failures.drop(f'{exc}; sent zero actuation')
             v_a = np.zeros(self.Na)
         self.act_pub.publish(v_a)
         d = self.controller.last_diagnostics

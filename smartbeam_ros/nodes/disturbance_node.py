@@ -2,7 +2,7 @@
 
 trigger = clock (lockstep): one value per /clock tick, h evaluated at exactly
 the tick's time, so the graph sees the same h(k) as the in-process
-simulation. trigger = timer (real time): a wall-clock timer at publish_rate,
+simulation. trigger = timer (real time): a wall-clock loop at publish_rate,
 t measured from the first tick; the plant holds the newest value.
 The force law itself is disturbance.Disturbance; its parameters can be
 changed while running (validated, then used from the next value on).
@@ -14,7 +14,7 @@ import time
 
 from .. import topics
 from ..runconfig import DISTURBANCE_NODE, node_specs
-from .common import steady_clock, ArrayPublisher, FastSpinner, data_qos, declare_specs, install_validator, run_node
+from .common import ArrayPublisher, FastSpinner, data_qos, declare_specs, install_validator, run_node
 
 SUMMARY = 'Disturbance force h(t) (impulse, sine, none) for the beam, per /clock tick or on a timer.'
 
@@ -40,18 +40,26 @@ class DisturbanceNode:
         self.pub = ArrayPublisher(node, topics.DISTURBANCE, topics.layout(topics.DISTURBANCE), qos)
         if self.p['trigger'] == 'clock':
             self.sub = node.create_subscription(Clock, topics.CLOCK, self._on_clock, qos)
-        else:
-            self._t0 = None
-            self.timer = node.create_timer(1.0 / self.p['publish_rate'], self._on_timer,
-                                           clock=steady_clock())
         node.get_logger().info(f'disturbance: {self.disturbance.describe()}')
 
     def spin(self):
         if self.p['trigger'] == 'clock':
             FastSpinner(self.node, [self.sub]).spin()
-        else:
-            import rclpy
-            rclpy.spin(self.node)
+            return
+        # Wall-clock loop with absolute deadlines (an rclpy timer through the
+        # executor costs more and drifts); services are still served.
+        spinner = FastSpinner(self.node, [])
+        period = int(round(1e9 / self.p['publish_rate']))
+        t0 = next_tick = time.monotonic_ns()
+        while self.node.context.ok():
+            now = time.monotonic_ns()
+            if now < next_tick:
+                spinner.spin_once((next_tick - now) / 1e9)
+                continue
+            self.pub.publish([self.disturbance.value((now - t0) * 1e-9)])
+            next_tick += period
+            if now - next_tick > 10 * period:
+                next_tick = now + period  # overrun: no catch-up burst
 
     def _candidate(self, changes):
         merged = dict(self.p)
@@ -69,11 +77,6 @@ class DisturbanceNode:
         t = (msg.clock.sec * 1_000_000_000 + msg.clock.nanosec) * 1e-9
         self.pub.publish([self.disturbance.value(t)])
 
-    def _on_timer(self):
-        now = time.monotonic()
-        if self._t0 is None:
-            self._t0 = now
-        self.pub.publish([self.disturbance.value(now - self._t0)])
 
 
 def main(argv=None):

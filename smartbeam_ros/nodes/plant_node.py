@@ -32,7 +32,7 @@ import numpy as np
 from .. import topics
 from ..params import ConfigError
 from ..runconfig import PLANT_NODE, PLANT_PARAMS, node_specs
-from ..simulation import sample_time_ns
+from ..simulation import DiscretePlant, sample_time_ns
 from .common import (ArrayPublisher, FastSpinner, DropCounter, data_qos, declare_specs, finite_array,
                      install_validator, latched_qos, run_node)
 
@@ -64,14 +64,12 @@ class PlantNode:
         self.p = p
         self.model = BeamModel(p, source=PLANT_NODE)
         self.rate = p['sample_rate']
-        self.T = 1.0 / self.rate
-        self.Ad, self.Bd = self.model.discretize(self.T)
+        self.plant = DiscretePlant(self.model, self.rate)
         self.N, self.Na, self.Ns = self.model.n_modes, self.model.n_actuators, self.model.n_sensors
         self.n_steps = int(round(p['duration'] * self.rate)) if p['duration'] > 0 else None
         self.lockstep = p['mode'] == 'lockstep'
         install_validator(node, self.specs, apply=self._apply)
 
-        self.x = np.zeros(2 * self.N)
         self.k = 0
         self.exit_code = 0
         self.done = False
@@ -108,6 +106,9 @@ class PlantNode:
         self.watchdog_active = False
         self.progress_interval = p['progress_interval']
         self._loop_started = None
+        node.get_logger().info(
+            f'{self.N} modes, {self.Na} actuators, {self.Ns} sensors, {p["mode"]} at {self.rate:g} Hz; '
+            'waiting for controller, disturbance' + (' and recorder' if p['wait_for_recorder'] else ''))
         self._rclpy = rclpy
 
     # ------------------------------------------------------------ parameters
@@ -150,22 +151,18 @@ class PlantNode:
 
     # ------------------------------------------------------------ stepping
     def _publish_sample(self):
-        q = self.x[:self.N]
         if self.clock_pub is not None:
             t_ns = sample_time_ns(self.k, self.rate)
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
             self.clock_pub.publish(self._clock_msg)
-        self.sensor_pub.publish(self.model.alpha @ q)
-        self.state_pub.publish(self.x)
+        self.sensor_pub.publish(self.plant.sensor_voltages())
+        self.state_pub.publish(self.plant.x)
         if self.k < len(self.sent_ns):
             self.sent_ns[self.k] = time.monotonic_ns()
         self._last_publish = time.monotonic()
 
     def _advance(self, v_a, h):
-        u = np.empty(self.Na + 1)
-        u[:self.Na] = v_a
-        u[self.Na] = h
-        self.x = self.Ad @ self.x + self.Bd @ u
+        self.plant.advance(np.asarray(v_a, dtype=float), h)
         self.k += 1
 
     def _try_advance(self):
