@@ -1,4 +1,5 @@
-"""Shared test set-up: loopback discovery always, a distinct ROS domain per test."""
+"""Shared test set-up: loopback discovery always, a distinct ROS domain per test,
+and a tester rclpy node (own context) for tests that talk to node processes."""
 import itertools
 import os
 import sys
@@ -24,3 +25,21 @@ def ros_domain(monkeypatch):
     domain = next_domain_id()
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
     return domain
+
+
+@pytest.fixture
+def tester(ros_domain):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    node = rclpy.create_node('tester', context=ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(node)
+    node.executor_ = executor
+    try:
+        yield node
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        ctx.try_shutdown()

@@ -6,73 +6,18 @@ stopped in a finally block.
 """
 import math
 import os
-import signal
 import subprocess
 import time
 
 import pytest
 
-from smartbeam_ros.graph import find_executable, ros_env
+from ros_helpers import Proc, spin_until, wait_node
+
+from smartbeam_ros.graph import find_executable
 from smartbeam_ros.runconfig import build_run_config
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 CONFIG = os.path.join(REPO, 'config')
-
-
-@pytest.fixture
-def tester(ros_domain):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx, domain_id=ros_domain)
-    node = rclpy.create_node('tester', context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    node.executor_ = executor
-    try:
-        yield node
-    finally:
-        executor.shutdown(timeout_sec=1.0)
-        node.destroy_node()
-        ctx.try_shutdown()
-
-
-class Proc:
-    def __init__(self, exe, args, domain, tmp_path):
-        self.log = open(tmp_path / f'{exe}.log', 'w+')
-        self.popen = subprocess.Popen([find_executable(exe)] + args, env=ros_env(domain),
-                                      stdout=self.log, stderr=subprocess.STDOUT,
-                                      stdin=subprocess.DEVNULL, start_new_session=True)
-
-    def text(self):
-        self.log.flush()
-        self.log.seek(0)
-        return self.log.read()
-
-    def stop(self):
-        if self.popen.poll() is None:
-            self.popen.send_signal(signal.SIGINT)
-            try:
-                self.popen.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                self.popen.kill()
-                self.popen.wait()
-        return self.popen.returncode
-
-
-def spin_until(node, cond, timeout=30.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        node.executor_.spin_once(timeout_sec=0.05)
-    return cond()
-
-
-def wait_node(tester, name, proc, timeout=30.0):
-    ok = spin_until(tester, lambda: name in tester.get_node_names() or proc.popen.poll() is not None,
-                    timeout)
-    assert ok and proc.popen.poll() is None, proc.text()[-800:]
 
 
 START_CASES = [

@@ -1,5 +1,4 @@
 """replay_node / `smartbeam replay`: a bag back onto its topics, as ros2 bag play does."""
-import json
 import signal
 import subprocess
 import sys
@@ -11,11 +10,11 @@ import pytest
 from smartbeam_ros import topics
 from smartbeam_ros.bag import BagReader
 from smartbeam_ros.cli_simulate import simulate_config
-from smartbeam_ros.graph import find_executable, ros_env
+from smartbeam_ros.graph import ros_env
 from smartbeam_ros.recording import write_simulation_bag
 from smartbeam_ros.runconfig import build_run_config
 
-from test_nodes import Proc, spin_until, tester  # noqa: F401  (fixture)
+from ros_helpers import Proc, spin_until
 
 
 @pytest.fixture

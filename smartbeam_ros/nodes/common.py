@@ -11,6 +11,7 @@ import math
 import os
 import sys
 import time
+from contextlib import ExitStack
 from typing import Any, Callable, Mapping
 
 from ..params import ConfigError, ParamSpec
@@ -279,6 +280,10 @@ class FastSpinner:
     the per-sample topics are taken here directly (same callbacks, same
     thread, each message exactly once), while services, timers and the other
     subscriptions still go through a normal executor every ``service_period``.
+    As in rclpy's executor, the wait set lives only for one wait, with the
+    context and every handle held "in use", so a signal-driven shutdown can
+    never free them underneath it. Use it as a context manager (or call
+    ``destroy``) so it is gone before the node is destroyed.
     """
 
     def __init__(self, node, subscriptions, service_period: float = 0.01):
@@ -288,30 +293,43 @@ class FastSpinner:
         self.node = node
         self.subs = list(subscriptions)
         self._rclpy = _rclpy
-        self.wait_set = _rclpy.WaitSet(len(self.subs), 1, 0, 0, 0, 0, node.context.handle)
         self.sigint = SignalHandlerGuardCondition(context=node.context)
         self.executor = SingleThreadedExecutor(context=node.context)
         self.executor.add_node(node)
         self.service_period_ns = int(service_period * 1e9)
         self._last_service = 0
-        self._info = {id(s): _wants_info(s.callback) for s in self.subs}
+        self._info = [_wants_info(s.callback) for s in self.subs]
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.destroy()
 
     def spin_once(self, timeout_sec: float) -> None:
-        ws = self.wait_set
-        ws.clear_entities()
-        for s in self.subs:
-            ws.add_subscription(s.handle)
-        ws.add_guard_condition(self.sigint.handle)
-        if not self.node.context.ok():
+        ctx = self.node.context
+        if not ctx.ok():
             return
-        ws.wait(int(max(timeout_sec, 0.0) * 1e9))
-        ready = ws.get_ready_entities('subscription')
-        if ready:
-            for s in self.subs:
-                if s.handle.pointer in ready:
-                    with_info = self._info[id(s)]
+        with ExitStack() as held:
+            held.enter_context(ctx.handle)
+            handles = [s.handle for s in self.subs]
+            for h in handles:
+                held.enter_context(h)
+            sigint = self.sigint.handle
+            held.enter_context(sigint)
+            ws = self._rclpy.WaitSet(len(handles), 1, 0, 0, 0, 0, ctx.handle)
+            ws.clear_entities()
+            for h in handles:
+                ws.add_subscription(h)
+            ws.add_guard_condition(sigint)
+            ws.wait(int(max(timeout_sec, 0.0) * 1e9))
+            ready = ws.get_ready_entities('subscription')
+            if ready:
+                for s, h, with_info in zip(self.subs, handles, self._info):
+                    if h.pointer not in ready:
+                        continue
                     while True:
-                        taken = s.handle.take_message(s.msg_type, s.raw)
+                        taken = h.take_message(s.msg_type, s.raw)
                         if taken is None:
                             break
                         if with_info:
@@ -319,7 +337,7 @@ class FastSpinner:
                         else:
                             s.callback(taken[0])
         now = time.monotonic_ns()
-        if now - self._last_service >= self.service_period_ns and self.node.context.ok():
+        if now - self._last_service >= self.service_period_ns and ctx.ok():
             self._last_service = now
             self.executor.spin_once(timeout_sec=0.0)
 
@@ -333,8 +351,8 @@ class FastSpinner:
             # SIGINT/SIGTERM shut the context down under us: a normal stop.
 
     def destroy(self) -> None:
-        self.sigint.destroy()
         self.executor.shutdown(timeout_sec=0.1)
+        self.sigint.destroy()
 
 
 def _wants_info(callback) -> bool:

@@ -64,7 +64,8 @@ class ControllerNode:
         node.get_logger().info(f'controller_type = {self.controller.controller_type}')
 
     def spin(self):
-        FastSpinner(self.node, [self.sub]).spin()
+        with FastSpinner(self.node, [self.sub]) as spinner:
+            spinner.spin()
 
     def _on_sensor(self, msg):
         v_s = finite_array(msg.data, self.Ns)

@@ -44,22 +44,23 @@ class DisturbanceNode:
 
     def spin(self):
         if self.p['trigger'] == 'clock':
-            FastSpinner(self.node, [self.sub]).spin()
+            with FastSpinner(self.node, [self.sub]) as spinner:
+                spinner.spin()
             return
         # Wall-clock loop with absolute deadlines (an rclpy timer through the
         # executor costs more and drifts); services are still served.
-        spinner = FastSpinner(self.node, [])
         period = int(round(1e9 / self.p['publish_rate']))
         t0 = next_tick = time.monotonic_ns()
-        while self.node.context.ok():
-            now = time.monotonic_ns()
-            if now < next_tick:
-                spinner.spin_once((next_tick - now) / 1e9)
-                continue
-            self.pub.publish([self.disturbance.value((now - t0) * 1e-9)])
-            next_tick += period
-            if now - next_tick > 10 * period:
-                next_tick = now + period  # overrun: no catch-up burst
+        with FastSpinner(self.node, []) as spinner:
+            while self.node.context.ok():
+                now = time.monotonic_ns()
+                if now < next_tick:
+                    spinner.spin_once((next_tick - now) / 1e9)
+                    continue
+                self.pub.publish([self.disturbance.value((now - t0) * 1e-9)])
+                next_tick += period
+                if now - next_tick > 10 * period:
+                    next_tick = now + period  # overrun: no catch-up burst
 
     def _candidate(self, changes):
         merged = dict(self.p)

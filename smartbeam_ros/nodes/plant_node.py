@@ -30,8 +30,7 @@ from collections import deque
 import numpy as np
 
 from .. import topics
-from ..params import ConfigError
-from ..runconfig import PLANT_NODE, PLANT_PARAMS, node_specs
+from ..runconfig import PLANT_NODE, node_specs
 from ..simulation import DiscretePlant, sample_time_ns
 from .common import (ArrayPublisher, FastSpinner, DropCounter, data_qos, declare_specs, finite_array,
                      install_validator, latched_qos, run_node)
@@ -243,7 +242,10 @@ class PlantNode:
         return missing
 
     def spin(self):
-        executor = FastSpinner(self.node, [self.act_sub, self.dist_sub])
+        with FastSpinner(self.node, [self.act_sub, self.dist_sub]) as executor:
+            self._spin(executor)
+
+    def _spin(self, executor):
         self._last_progress = time.monotonic()
         deadline = time.monotonic() + self.p['start_timeout']
         while self._rclpy.ok():

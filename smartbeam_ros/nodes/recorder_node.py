@@ -126,8 +126,11 @@ class RecorderNode:
             self.plant_status = status
 
     def spin(self):
+        with FastSpinner(self.node, [self.clock_sub] + [sub for _, sub in self.subs]) as executor:
+            self._spin(executor)
+
+    def _spin(self, executor):
         import rclpy
-        executor = FastSpinner(self.node, [self.clock_sub] + [sub for _, sub in self.subs])
         while rclpy.ok() and self.plant_status is None:
             executor.spin_once(0.1)
         if self.plant_status is None:

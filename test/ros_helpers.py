@@ -1,0 +1,44 @@
+"""Helpers for tests that talk to node processes (see conftest.py for the tester fixture)."""
+import signal
+import subprocess
+import time
+
+from smartbeam_ros.graph import find_executable, ros_env
+
+
+class Proc:
+    def __init__(self, exe, args, domain, tmp_path):
+        self.log = open(tmp_path / f'{exe}.log', 'w+')
+        self.popen = subprocess.Popen([find_executable(exe)] + args, env=ros_env(domain),
+                                      stdout=self.log, stderr=subprocess.STDOUT,
+                                      stdin=subprocess.DEVNULL, start_new_session=True)
+
+    def text(self):
+        self.log.flush()
+        self.log.seek(0)
+        return self.log.read()
+
+    def stop(self):
+        if self.popen.poll() is None:
+            self.popen.send_signal(signal.SIGINT)
+            try:
+                self.popen.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self.popen.kill()
+                self.popen.wait()
+        return self.popen.returncode
+
+
+def spin_until(node, cond, timeout=30.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        node.executor_.spin_once(timeout_sec=0.05)
+    return cond()
+
+
+def wait_node(tester, name, proc, timeout=30.0):
+    ok = spin_until(tester, lambda: name in tester.get_node_names() or proc.popen.poll() is not None,
+                    timeout)
+    assert ok and proc.popen.poll() is None, proc.text()[-800:]
