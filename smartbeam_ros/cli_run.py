@@ -27,7 +27,7 @@ def register(subparsers):
 
 def progress_printer(label: str, stream=sys.stderr):
     """A one-line progress display for a terminal (plain lines otherwise)."""
-    last = {'pct': -1}
+    last = {'pct': -1, 'quarter': -1}
     tty = stream.isatty()
 
     def show(k: int, n: int):
@@ -41,7 +41,8 @@ def progress_printer(label: str, stream=sys.stderr):
             if k >= n:
                 stream.write('\n')
             stream.flush()
-        elif pct % 25 == 0:
+        elif pct // 25 > last['quarter']:  # plain lines: one per quarter reached
+            last['quarter'] = pct // 25
             stream.write(f'{label}: {pct}% ({k}/{n} steps)\n')
             stream.flush()
     return show

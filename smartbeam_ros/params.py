@@ -79,7 +79,7 @@ class ParamSpec:
             if self.min_len:
                 parts.append(f'with at least {self.min_len} element(s)')
         else:
-            parts.append(f'a {self.kind}')
+            parts.append(('an ' if self.kind[0] in 'aeiou' else 'a ') + self.kind)
         if self.low is not None or self.high is not None:
             rng = []
             if self.low is not None:
@@ -149,7 +149,7 @@ class ParamSpec:
 
 
 def _fmt(x: float) -> str:
-    return f'{x:g}'
+    return str(x) if isinstance(x, int) else f'{x:g}'
 
 
 def spec_table(specs: Iterable[ParamSpec]) -> dict[str, ParamSpec]:

@@ -74,7 +74,11 @@ def write_simulation_bag(result, out_dir: str, run_config: dict, overwrite: bool
     templates = {}
     for name in _SAMPLE_ORDER:
         if name in rows:
-            dims = topics.layout(name, n_modes, n_sensors, n_actuators)
+            # Diagnostics are in the controller's modes, which may be fewer
+            # than the plant's (spillover studies).
+            modes = rows[name].shape[1] // len(topics.DIAGNOSTIC_ROWS) if name == topics.DIAGNOSTICS \
+                else n_modes
+            dims = topics.layout(name, modes, n_sensors, n_actuators)
             if dims[0][2] != rows[name].shape[1]:
                 raise ValueError(f'{name}: {rows[name].shape[1]} values per sample do not fit '
                                  f'its layout {dims!r}')
