@@ -119,7 +119,7 @@ class Graph:
 
 def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
               timeout: float | None = None, progress=None, extra_params: dict | None = None,
-              keep_logs: str | None = None) -> dict:
+              keep_logs: str | None = None, realtime_priority: int = 20) -> dict:
     """Run one experiment through the ROS graph; returns a status dict.
 
     Raises ConfigError for set-up problems; node failures are reported in the
@@ -133,10 +133,14 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     run_config = cfg.to_dict('graph')
     # Real time must never block on a slow or dead subscriber: bounded queues (1 s).
     qos_depth = 0 if lockstep else max(int(cfg.sample_rate), 10)
+    # In real time the loop's two ends get SCHED_FIFO where the machine allows
+    # it, so the recorder and the rest of the machine cannot delay a command.
+    priority = 0 if lockstep else realtime_priority
     extra = {
         PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.2,
-                     'use_sim_time': False, 'qos_depth': qos_depth},
-        CONTROLLER_NODE: {'use_sim_time': lockstep, 'qos_depth': qos_depth},
+                     'use_sim_time': False, 'qos_depth': qos_depth, 'realtime_priority': priority},
+        CONTROLLER_NODE: {'use_sim_time': lockstep, 'qos_depth': qos_depth,
+                          'realtime_priority': priority},
         DISTURBANCE_NODE: {'use_sim_time': lockstep, 'trigger': 'clock' if lockstep else 'timer',
                            'publish_rate': cfg.sample_rate, 'qos_depth': qos_depth},
         RECORDER_NODE: {'use_sim_time': lockstep, 'output': os.path.abspath(out_dir),

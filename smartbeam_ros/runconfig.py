@@ -43,9 +43,16 @@ QOS_DEPTH = ParamSpec('qos_depth', 0, 'int',
                       'N > 0 = reliable keep-last N (real time: publishing never blocks)',
                       low=0, high=100000)
 
+# Real time on a loaded machine: the loop's two ends may run under SCHED_FIFO.
+REALTIME_PRIORITY = ParamSpec('realtime_priority', 0, 'int',
+                              'SCHED_FIFO priority for every thread of the node (0: normal '
+                              'scheduling; needs CAP_SYS_NICE, else a warning and normal scheduling)',
+                              low=0, high=98)
+
 PLANT_PARAMS = spec_table([
     SAMPLE_RATE,
     QOS_DEPTH,
+    REALTIME_PRIORITY,
     ParamSpec('mode', 'lockstep', 'string',
               'lockstep: the plant steps only when the controller and disturbance answered '
               '(simulated time on /clock); realtime: wall-clock timer, zero-order hold',
@@ -107,7 +114,8 @@ def node_specs() -> dict[str, dict[str, ParamSpec]]:
     model, ctrl, dist, _ = _lazy_specs()
     return {
         PLANT_NODE: {**model, **PLANT_PARAMS},
-        CONTROLLER_NODE: {**model, **ctrl, 'sample_rate': SAMPLE_RATE, 'qos_depth': QOS_DEPTH},
+        CONTROLLER_NODE: {**model, **ctrl, 'sample_rate': SAMPLE_RATE, 'qos_depth': QOS_DEPTH,
+                          'realtime_priority': REALTIME_PRIORITY},
         DISTURBANCE_NODE: {**dist, **DISTURBANCE_NODE_PARAMS},
         RECORDER_NODE: dict(RECORDER_PARAMS),
     }

@@ -202,6 +202,22 @@ class ArrayPublisher:
         return self._pub
 
 
+def apply_realtime_priority(node, priority: int) -> bool:
+    """Put every thread of this process (rclpy's and the middleware's) under
+    SCHED_FIFO at ``priority``; threads they start later inherit it."""
+    if not priority:
+        return False
+    try:
+        for tid in os.listdir('/proc/self/task'):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        node.get_logger().warning(f'realtime_priority {priority} not applied ({exc.__class__.__name__}: '
+                                  f'needs CAP_SYS_NICE); running with normal scheduling')
+        return False
+    node.get_logger().info(f'running under SCHED_FIFO priority {priority}')
+    return True
+
+
 def wants_help(argv) -> bool:
     before_ros = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
     return '-h' in before_ros or '--help' in before_ros

@@ -20,7 +20,7 @@ import numpy as np
 
 from .. import topics
 from ..runconfig import CONTROLLER_NODE, node_specs
-from .common import (ArrayPublisher, FastSpinner, DropCounter, data_qos, declare_specs, finite_array,
+from .common import (apply_realtime_priority, ArrayPublisher, FastSpinner, DropCounter, data_qos, declare_specs, finite_array,
                      install_validator, run_node)
 
 SUMMARY = ('Modal vibration controller (off, pd, psmc_aac): sensor voltages in, actuator '
@@ -33,7 +33,7 @@ def controller_specs():
 
 def _model_names():
     from ..model import MODEL_PARAMS
-    return frozenset(MODEL_PARAMS) | {'sample_rate'}
+    return frozenset(MODEL_PARAMS) | {'sample_rate', 'qos_depth', 'realtime_priority'}
 
 
 class ControllerNode:
@@ -61,6 +61,7 @@ class ControllerNode:
         self.failures = DropCounter(node, topics.ACTUATOR, what='control step failed for')
         self.sub = node.create_subscription(Float64MultiArray, topics.SENSOR, self._on_sensor, qos)
         self.steps = 0
+        apply_realtime_priority(node, p['realtime_priority'])
         node.get_logger().info(f'controller_type = {self.controller.controller_type}')
 
     def spin(self):

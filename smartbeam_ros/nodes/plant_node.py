@@ -32,7 +32,7 @@ import numpy as np
 from .. import topics
 from ..runconfig import PLANT_NODE, node_specs
 from ..simulation import DiscretePlant, sample_time_ns
-from .common import (ArrayPublisher, FastSpinner, DropCounter, data_qos, declare_specs, finite_array,
+from .common import (apply_realtime_priority, ArrayPublisher, FastSpinner, DropCounter, data_qos, declare_specs, finite_array,
                      install_validator, latched_qos, run_node)
 
 STATUS_TOPIC = '/beam/plant_status'
@@ -105,6 +105,7 @@ class PlantNode:
         self.watchdog_active = False
         self.progress_interval = p['progress_interval']
         self._loop_started = None
+        apply_realtime_priority(node, p['realtime_priority'])
         node.get_logger().info(
             f'{self.N} modes, {self.Na} actuators, {self.Ns} sensors, {p["mode"]} at {self.rate:g} Hz; '
             'waiting for controller, disturbance' + (' and recorder' if p['wait_for_recorder'] else ''))
@@ -150,14 +151,15 @@ class PlantNode:
 
     # ------------------------------------------------------------ stepping
     def _publish_sample(self):
+        # The sensor goes first: it starts the controller, the critical path.
+        self.sensor_pub.publish(self.plant.sensor_voltages())
+        if self.k < len(self.sent_ns):
+            self.sent_ns[self.k] = time.monotonic_ns()
         if self.clock_pub is not None:
             t_ns = sample_time_ns(self.k, self.rate)
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
             self.clock_pub.publish(self._clock_msg)
-        self.sensor_pub.publish(self.plant.sensor_voltages())
         self.state_pub.publish(self.plant.x)
-        if self.k < len(self.sent_ns):
-            self.sent_ns[self.k] = time.monotonic_ns()
         self._last_publish = time.monotonic()
 
     def _advance(self, v_a, h):

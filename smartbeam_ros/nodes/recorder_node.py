@@ -133,6 +133,9 @@ class RecorderNode:
         import rclpy
         while rclpy.ok() and self.plant_status is None:
             executor.spin_once(0.1)
+            # Take messages in batches: waking for every single one costs the
+            # whole graph more CPU than recording it (queues are keep-all).
+            time.sleep(0.002)
         if self.plant_status is None:
             return
         # Drain: in lockstep every per-sample topic ends with exactly `steps` messages.
