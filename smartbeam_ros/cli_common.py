@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import sys
 
 from .params import ConfigError, parse_override
 from .runconfig import PLANT_NODE, RunConfig, build_run_config
@@ -31,6 +32,8 @@ def add_run_arguments(p, with_mode: bool = False) -> None:
                    help='ROS 2 parameter file (repeatable; later files win)')
     p.add_argument('-p', '--param', action='append', default=[], dest='overrides',
                    metavar='NAME:=VALUE', help='override a parameter for every node that has it')
+    p.add_argument('--allow-unstable', action='store_true',
+                   help='run even when the sampled PD/PSMC loop is unstable (spectral radius >= 1)')
 
 
 def config_from_args(args) -> RunConfig:
@@ -77,6 +80,15 @@ def stability_warning(cfg: RunConfig) -> str | None:
     return check_stability(plant, ctrl.model, cfg.controller_params, 1.0 / cfg.sample_rate)
 
 
+def check_stable(cfg: RunConfig, allow_unstable: bool, command: str) -> None:
+    """An unstable sampled loop is refused (exit 2) unless the user insists."""
+    warning = stability_warning(cfg)
+    if warning and not allow_unstable:
+        raise ConfigError(warning + '; pass --allow-unstable to run it anyway')
+    if warning:
+        print(f'smartbeam {command}: warning: {warning}', file=sys.stderr)
+
+
 def print_metrics(result: dict, out) -> None:
     """Human-readable metrics (JSON has the same numbers)."""
     m = result['metrics']
@@ -96,5 +108,17 @@ def print_metrics(result: dict, out) -> None:
         print(f'{j + 1:<5} {fmt(m["v_peak"][j]):<13} {fmt(m["v_rms"][j]):<13} {fmt(lf[j])}', file=out)
 
 
+def finite_or_none(obj):
+    """JSON has no inf/nan: a diverged (--allow-unstable) run reports None there."""
+    import math
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_none(v) for v in obj]
+    return obj
+
+
 def dump_json(obj) -> str:
-    return json.dumps(obj, indent=2, sort_keys=False, allow_nan=False)
+    return json.dumps(finite_or_none(obj), indent=2, sort_keys=False, allow_nan=False)

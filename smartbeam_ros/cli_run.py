@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import sys
 
-from .cli_common import add_run_arguments, config_from_args, dump_json, prepare_output, print_metrics
+from .cli_common import (add_run_arguments, check_stable, config_from_args, dump_json,
+                         prepare_output, print_metrics)
 
 
 def register(subparsers):
@@ -72,6 +73,7 @@ def run_and_analyze(cfg, out, domain_id=None, progress=None, keep_logs=None):
 
 def run(args) -> int:
     cfg = config_from_args(args)
+    check_stable(cfg, args.allow_unstable, 'run')
     out = prepare_output(args.out, args.overwrite)
     show = None if args.json else progress_printer(f'{cfg.controller}/{cfg.disturbance}')
     report = run_and_analyze(cfg, out, args.domain_id, show, args.keep_logs)

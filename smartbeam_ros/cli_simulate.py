@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import sys
 
-from .cli_common import (add_run_arguments, config_from_args, dump_json, prepare_output,
-                         print_metrics, stability_warning)
+from .cli_common import (add_run_arguments, check_stable, config_from_args, dump_json,
+                         prepare_output, print_metrics)
 
 
 def register(subparsers):
@@ -33,11 +33,12 @@ def simulate_config(cfg):
 
 def run(args) -> int:
     cfg = config_from_args(args)
+    check_stable(cfg, args.allow_unstable, 'simulate')
     out = prepare_output(args.out, args.overwrite) if args.out else None
-    warning = stability_warning(cfg)
-    if warning:
-        print(f'smartbeam simulate: warning: {warning}', file=sys.stderr)
-    result, metrics = simulate_config(cfg)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', RuntimeWarning)  # overflow of a diverging run
+        result, metrics = simulate_config(cfg)
     report = {'controller': cfg.controller, 'disturbance': cfg.disturbance,
               'sample_rate': cfg.sample_rate, 'duration': cfg.duration, 'metrics': metrics}
     if out:

@@ -133,7 +133,10 @@ def simulate(plant, controller, disturbance, rate: float, duration: float,
         X[k] = stepper.x
         v_s = stepper.sensor_voltages()
         VS[k] = v_s
-        v_a = step(v_s)
+        try:
+            v_a = step(v_s)
+        except ValueError as exc:  # non-finite state or command: the loop diverged
+            raise ConfigError(f'the closed loop diverged at sample {k} (t = {t[k]:g} s): {exc}') from None
         VA[k] = v_a
         D[k] = controller._diag  # replaced (not mutated) by every step, so no copy needed
         stepper.advance(v_a, h[k])
