@@ -1,10 +1,8 @@
 """The README's parameter reference and Quick start agree with the code, Makefile and CI."""
 import os
 import re
-import shutil
 import subprocess
 
-import pytest
 
 from smartbeam_ros import docs_params
 
@@ -84,7 +82,6 @@ def test_makefile_targets_exist():
         assert re.search(rf'^{target}:', text, re.M), target
 
 
-@pytest.mark.skipif(shutil.which('make') is None, reason='make not installed')
 def test_make_study_runs_the_study_command():
     # -n: print, do not run. The last command of `make study` is the study itself.
     out = subprocess.run(['make', '-n', '-s', 'study'], cwd=REPO, capture_output=True, text=True,
