@@ -73,7 +73,7 @@ class Run:
 
     def to_dict(self) -> dict:
         return {'bag': self.bag, 'controller': self.controller, 'disturbance': self.disturbance,
-                'metrics': _jsonable(self.metrics), 'truncated': self.truncated, 'mode': self.mode,
+                'metrics': jsonable(self.metrics), 'truncated': self.truncated, 'mode': self.mode,
                 'sample_rate': self.sample_rate, 'samples': self.samples, 'time_base': self.time_base}
 
 
@@ -102,13 +102,14 @@ class _Unusable(Exception):
     """A bag that cannot be analysed (message: one line naming it)."""
 
 
-def _jsonable(obj):
+def jsonable(obj):
+    """Plain JSON types; numpy scalars/arrays converted, NaN and inf become None."""
     if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
+        return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
+        return [jsonable(v) for v in obj]
     if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
+        return jsonable(obj.tolist())
     if isinstance(obj, (np.floating, float)):
         return float(obj) if math.isfinite(obj) else None  # strict JSON has no NaN
     if isinstance(obj, np.integer):

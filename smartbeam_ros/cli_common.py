@@ -108,17 +108,7 @@ def print_metrics(result: dict, out) -> None:
         print(f'{j + 1:<5} {fmt(m["v_peak"][j]):<13} {fmt(m["v_rms"][j]):<13} {fmt(lf[j])}', file=out)
 
 
-def finite_or_none(obj):
-    """JSON has no inf/nan: a diverged (--allow-unstable) run reports None there."""
-    import math
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {k: finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite_or_none(v) for v in obj]
-    return obj
-
-
 def dump_json(obj) -> str:
-    return json.dumps(finite_or_none(obj), indent=2, sort_keys=False, allow_nan=False)
+    """JSON output of a command; a diverged (--allow-unstable) run reports None for inf."""
+    from .analysis import jsonable
+    return json.dumps(jsonable(obj), indent=2, sort_keys=False, allow_nan=False)

@@ -55,7 +55,7 @@ def run_and_analyze(cfg, out, domain_id=None, progress=None, keep_logs=None):
     status = run_graph(cfg, out, domain_id=domain_id, progress=progress, keep_logs=keep_logs)
     report = {'controller': cfg.controller, 'disturbance': cfg.disturbance, 'mode': cfg.mode,
               'sample_rate': cfg.sample_rate, 'duration': cfg.duration, 'bag': out,
-              'ok': status['ok'], 'errors': status['errors'],
+              'ok': status['ok'], 'errors': status['errors'], 'warnings': status.get('warnings', []),
               'wall_time_s': status['wall_time_s']}
     try:
         analysis = analyze_bags([out])
@@ -83,6 +83,8 @@ def run(args) -> int:
         if report.get('metrics'):
             print_metrics(report, sys.stdout)
         print(f'bag: {out}')
+    for warning in report['warnings']:
+        print(f'smartbeam run: warning: {warning}', file=sys.stderr)
     for err in report['errors']:
         print(f'smartbeam run: error: {err}', file=sys.stderr)
     return 0 if report['ok'] else 1

@@ -176,6 +176,7 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     if timeout is None:
         timeout = 60.0 + (cfg.duration * (3.0 if not lockstep else 1.0)) + n_steps / 300.0
     interrupted = False
+    finished = set()   # procs still running when a completed run was wound down
     try:
         recorder = graph.start('recorder_node', args, RECORDER_NODE)
         graph.start('controller_node', args, CONTROLLER_NODE)
@@ -195,6 +196,8 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
             time.sleep(0.05)
         if time.monotonic() > deadline:
             result['errors'].append(f'run did not finish within {timeout:.0f} s')
+        elif plant.popen.poll() == 0 and recorder.popen.poll() == 0:
+            finished = {p.name for p in graph.procs if p.popen.poll() is None}
     except KeyboardInterrupt:
         interrupted = True
         result['errors'].append('interrupted')
@@ -203,10 +206,21 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     result['wall_time_s'] = time.monotonic() - started
     result['steps'] = state['k']
     result['plant_stats'] = state.get('stats')
+    result['warnings'] = []
     for p in graph.procs:
         code = p.popen.returncode
+        if code == 0:
+            continue
+        if p.name in finished:
+            # The plant completed and the recorder closed a complete bag before
+            # this node was asked to stop: a failure to shut down cleanly does
+            # not touch the run's data, but it is reported.
+            if code not in (-signal.SIGINT, 130):
+                result['warnings'].append(f'{p.name} did not shut down cleanly after the run '
+                                          f'(exit {code}); the bag is complete')
+            continue
         # Nodes we stopped with SIGINT exit 0 (or -SIGINT if they were not yet spinning).
-        if code not in (0, -signal.SIGINT, 130) or (p.name in (PLANT_NODE, RECORDER_NODE) and code != 0):
+        if code not in (-signal.SIGINT, 130) or p.name in (PLANT_NODE, RECORDER_NODE):
             result['errors'].append(f'{p.name} exited with {code}: {p.tail(3)}')
     result['ok'] = not result['errors'] and not interrupted
     result['logs'] = keep_logs or work

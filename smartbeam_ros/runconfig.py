@@ -69,6 +69,10 @@ PLANT_PARAMS = spec_table([
               low=0.0, low_open=True),
     ParamSpec('wait_for_recorder', False, 'bool',
               'Start only after recorder_node reports that every recorded topic is connected'),
+    ParamSpec('start_settle', 0.5, 'double',
+              'After the graph is connected, wait this long before sample 0 so that the other '
+              "nodes' publishers also finish matching the recorder (DDS matches each side "
+              'separately)', 's', low=0.0, high=60.0),
     ParamSpec('progress_interval', 0.0, 'double',
               'Print "progress k/K" to stdout this often (0: never)', 's', low=0.0),
 ])

@@ -75,7 +75,8 @@ from typing import Sequence
 
 import yaml
 
-from .params import ConfigError
+from .analysis import jsonable
+from .params import ConfigError, yaml_load
 
 STUDY_PREFIX = 'study_'
 CONTROLLER_PREFIX = 'controller_'
@@ -254,7 +255,7 @@ def load_study(name_or_path: str) -> Study:
     where = f'study file {path}'
     try:
         with open(path, encoding='utf-8') as f:
-            doc = yaml.safe_load(f)
+            doc = yaml_load(f)
     except yaml.YAMLError as exc:
         mark = getattr(exc, 'problem_mark', None)
         line = f' at line {mark.line + 1}' if mark else ''
@@ -409,6 +410,8 @@ def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | 
         if not status.get('ok') or not status.get('metrics'):
             errors = status.get('errors') or ['no metrics (the bag could not be analysed)']
             return _fail(out, study, i, spec, errors, stream)
+        for warning in status.get('warnings') or []:
+            print(f'{label}: warning: {warning}', file=stream, flush=True)
         wall = status.get('wall_time_s') or 0.0
         q_rms = status['metrics']['q_rms']
         print(f'{label}: done in {wall:.1f} s (q_rms ' + ', '.join(f'{v:.3g}' for v in q_rms) + ')',
@@ -450,7 +453,7 @@ def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | 
     }
     summary['wall_time_s'] = time.monotonic() - started
     text = render_report(summary, rows)
-    _atomic_write(os.path.join(out, STUDY_JSON), json.dumps(_jsonable(summary), indent=2,
+    _atomic_write(os.path.join(out, STUDY_JSON), json.dumps(jsonable(summary), indent=2,
                                                              allow_nan=False) + '\n')
     _atomic_write(os.path.join(out, REPORT), text)
     print(f'report: {os.path.join(out, REPORT)} ({summary["wall_time_s"]:.0f} s in total)',
@@ -1104,20 +1107,3 @@ def _same(vs, fmt: str = '{:.3g}') -> str:
     if vs and all(v == vs[0] for v in vs):
         return fmt.format(vs[0])
     return ', '.join(fmt.format(v) for v in vs)
-
-
-def _jsonable(obj):
-    import numpy as np
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    return obj

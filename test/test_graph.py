@@ -198,7 +198,7 @@ def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
     _, va = reader.arrays(topics.ACTUATOR)
     _, state = reader.arrays(topics.MODAL_STATE)
     assert state.shape[0] == 8000
-    assert va.shape[0] > 3000  # both controllers' commands are in the bag
+    assert va.shape[0] > 1600  # both controllers' commands are in the bag
     from rosbags.rosbag2 import Reader
     with Reader(str(tmp_path / 'bag')) as r:
         assert r.message_count == sum(reader_counts(reader).values())

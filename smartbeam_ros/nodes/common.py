@@ -245,6 +245,8 @@ def run_node(name: str, summary: str, specs_fn: Callable[[], Mapping[str, ParamS
         print_help(name, summary, specs_fn())
         return 0
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    import faulthandler
+    faulthandler.enable()  # a crash in the middleware still leaves a Python traceback in the log
     import rclpy
     from rclpy.executors import ExternalShutdownException
     try:

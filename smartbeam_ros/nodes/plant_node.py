@@ -231,14 +231,20 @@ class PlantNode:
     def _connected(self) -> list[str]:
         """What the plant still waits for before sample 0."""
         missing = []
-        if self.sensor_pub.publisher.get_subscription_count() < 1:
-            missing.append(f'a subscriber on {topics.SENSOR} (controller_node)')
+        # With a recorder, each of the plant's streams has one more reader.
+        rec = 1 if self.p['wait_for_recorder'] else 0
+        if self.sensor_pub.publisher.get_subscription_count() < 1 + rec:
+            missing.append(f'{1 + rec} subscribers on {topics.SENSOR} (controller_node'
+                           + (', recorder_node)' if rec else ')'))
+        if rec and self.state_pub.publisher.get_subscription_count() < 1:
+            missing.append(f'a subscriber on {topics.MODAL_STATE} (recorder_node)')
         if self.act_sub.get_publisher_count() < 1:
             missing.append(f'a publisher on {topics.ACTUATOR} (controller_node)')
         if self.dist_sub.get_publisher_count() < 1:
             missing.append(f'a publisher on {topics.DISTURBANCE} (disturbance_node)')
-        if self.lockstep and self.clock_pub.get_subscription_count() < 1:
-            missing.append(f'a subscriber on {topics.CLOCK} (disturbance_node)')
+        if self.lockstep and self.clock_pub.get_subscription_count() < 1 + rec:
+            missing.append(f'{1 + rec} subscribers on {topics.CLOCK} (disturbance_node'
+                           + (', recorder_node)' if rec else ')'))
         if not self.recorder_ready:
             missing.append('recorder_node to report ready')
         return missing
@@ -260,6 +266,9 @@ class PlantNode:
                 self._linger(executor)
                 return
             executor.spin_once(0.05)
+        settle_end = time.monotonic() + self.p['start_settle']
+        while self._rclpy.ok() and time.monotonic() < settle_end:
+            executor.spin_once(0.02)
         self._status('running', start_wall_ns=time.time_ns())
         self._loop_started = time.monotonic()
         self.node.get_logger().info(f'graph connected; running {self.p["mode"]} at {self.rate:g} Hz'

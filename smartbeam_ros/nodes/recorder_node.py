@@ -152,6 +152,13 @@ class RecorderNode:
                 last_total, idle_since = total, time.monotonic()
             elif not lockstep and time.monotonic() - idle_since > 0.5:
                 break
+        if lockstep:
+            short = {t: n for t, n in self.counts.items() if t in _PER_SAMPLE and n != steps}
+            if short:
+                # Never silent: a lockstep bag must hold every sample of every stream.
+                self.plant_status['recorder_error'] = f'expected {steps} messages per topic, got {short}'
+                self.node.get_logger().error(self.plant_status['recorder_error'])
+                self.exit_code = 1
         self.writer.add_metadata('plant_status', self.plant_status)
         if self.plant_status.get('state') != 'done':
             self.exit_code = 1
