@@ -20,8 +20,8 @@ import numpy as np
 
 from .. import topics
 from ..runconfig import CONTROLLER_NODE, node_specs
-from .common import (apply_realtime_priority, ArrayPublisher, FastSpinner, DropCounter, data_qos, declare_specs, finite_array,
-                     install_validator, run_node)
+from .common import (ArrayPublisher, DropCounter, FastSpinner, apply_realtime_priority, data_qos,
+                     declare_specs, finite_array, install_validator, run_node)
 
 SUMMARY = ('Modal vibration controller (off, pd, psmc_aac): sensor voltages in, actuator '
            'voltages out, one answer per sample.')

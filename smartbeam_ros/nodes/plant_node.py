@@ -32,8 +32,8 @@ import numpy as np
 from .. import topics
 from ..runconfig import PLANT_NODE, node_specs
 from ..simulation import DiscretePlant, sample_time_ns
-from .common import (apply_realtime_priority, ArrayPublisher, FastSpinner, DropCounter, data_qos, declare_specs, finite_array,
-                     install_validator, latched_qos, run_node)
+from .common import (ArrayPublisher, DropCounter, FastSpinner, apply_realtime_priority, data_qos,
+                     declare_specs, finite_array, install_validator, latched_qos, run_node)
 
 STATUS_TOPIC = '/beam/plant_status'
 RECORDER_STATUS_TOPIC = '/beam/recorder_status'
@@ -103,7 +103,6 @@ class PlantNode:
         self.h_hold = 0.0
         self.last_cmd_ns = None
         self.watchdog_active = False
-        self.progress_interval = p['progress_interval']
         self._loop_started = None
         apply_realtime_priority(node, p['realtime_priority'])
         node.get_logger().info(
@@ -176,7 +175,7 @@ class PlantNode:
             self._publish_sample()
 
     def _report_progress(self):
-        if self.progress_interval and time.monotonic() - self._last_progress >= self.progress_interval:
+        if self.p['progress_interval'] and time.monotonic() - self._last_progress >= self.p['progress_interval']:
             self._last_progress = time.monotonic()
             total = self.n_steps if self.n_steps else 0
             print(f'progress {self.k}/{total}', flush=True)
@@ -207,7 +206,7 @@ class PlantNode:
         else:
             self.exit_code = 1
             print(f'{PLANT_NODE}: error: {reason}', file=sys.stderr, flush=True)
-        if self.progress_interval:
+        if self.p['progress_interval']:
             print(f'progress {self.k}/{self.n_steps or 0}', flush=True)
 
     def realtime_stats(self) -> dict:
