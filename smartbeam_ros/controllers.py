@@ -389,26 +389,43 @@ def pd_closed_loop_spectral_radius(plant, ctrl_model, kp, kd, T: float,
     return float(np.max(np.abs(np.linalg.eigvals(Acl))))
 
 
+def _linear_gains(p: Mapping[str, Any], n_modes: int):
+    """(gain names, Kp-like, Kd-like) of the law's linear region, or None for off."""
+    kind = p['controller_type']
+    if kind == 'off':
+        return None
+    names = ('pd.kp', 'pd.kd') if kind == 'pd' else ('psmc.kchi', 'psmc.kd')
+    return names, per_mode(p[names[0]], n_modes, names[0]), per_mode(p[names[1]], n_modes, names[1])
+
+
+def closed_loop_spectral_radius(plant, ctrl_model, params: Mapping[str, Any] | None,
+                                sample_period: float) -> float | None:
+    """Spectral radius of the sampled linear loop for the configured law (None for off).
+
+    pd: its gains; psmc_aac: the PSMC linear region (Kchi, Kd), where it equals PD.
+    The compensator and the voltage limit are not part of it.
+    """
+    p = resolve(CONTROLLER_PARAMS, params, strict=False)
+    gains = _linear_gains(p, ctrl_model.n_modes)
+    if gains is None:
+        return None
+    _, kp, kd = gains
+    return pd_closed_loop_spectral_radius(plant, ctrl_model, kp, kd, sample_period,
+                                          p['measurement.velocity_filter_hz'])
+
+
 def check_stability(plant, ctrl_model, params: Mapping[str, Any] | None, sample_period: float,
                     strict: bool = False) -> str | None:
     """Warn (or raise ConfigError with ``strict``) when the linear sampled loop is unstable.
 
-    For pd the PD gains are checked, for psmc_aac the PSMC linear region (Kchi, Kd);
-    the compensator and the voltage limit are not part of the check. Returns None when
-    stable (or for off), else a one-line message naming gains, rate and spectral radius.
+    Returns None when stable (or for off), else a one-line message naming gains,
+    rate and spectral radius (see closed_loop_spectral_radius).
     """
+    rho = closed_loop_spectral_radius(plant, ctrl_model, params, sample_period)
+    if rho is None or rho < 1.0:
+        return None
     p = resolve(CONTROLLER_PARAMS, params, strict=False)
-    kind = p['controller_type']
-    if kind == 'off':
-        return None
-    N = ctrl_model.n_modes
-    names = ('pd.kp', 'pd.kd') if kind == 'pd' else ('psmc.kchi', 'psmc.kd')
-    kp = per_mode(p[names[0]], N, names[0])
-    kd = per_mode(p[names[1]], N, names[1])
-    rho = pd_closed_loop_spectral_radius(plant, ctrl_model, kp, kd, sample_period,
-                                         p['measurement.velocity_filter_hz'])
-    if rho < 1.0:
-        return None
+    names, kp, kd = _linear_gains(p, ctrl_model.n_modes)
     msg = (f'{names[0]} = {kp!r}, {names[1]} = {kd!r} at {1.0 / sample_period:g} Hz give an unstable '
            f'sampled loop (spectral radius {rho:.4g} >= 1); allowed: gains with spectral radius < 1 '
            f'(lower {names[1]} or raise the rate)')

@@ -539,20 +539,14 @@ def _short(path: str) -> str:
 
 
 def _stability(plant_p: dict, ctrl_p: dict, rate: float) -> dict | None:
-    from .controllers import pd_closed_loop_spectral_radius
+    from .controllers import closed_loop_spectral_radius
     from .model import BeamModel
-    from .params import per_mode
-    kind = ctrl_p.get('controller_type')
-    if kind not in ('pd', 'psmc_aac'):
+    rho = closed_loop_spectral_radius(BeamModel(plant_p), BeamModel(ctrl_p), ctrl_p, 1.0 / rate)
+    if rho is None:
         return None
-    plant, cm = BeamModel(plant_p), BeamModel(ctrl_p)
-    names = ('pd.kp', 'pd.kd') if kind == 'pd' else ('psmc.kchi', 'psmc.kd')
-    kp = per_mode(ctrl_p[names[0]], cm.n_modes, names[0])
-    kd = per_mode(ctrl_p[names[1]], cm.n_modes, names[1])
-    rho = pd_closed_loop_spectral_radius(plant, cm, kp, kd, 1.0 / rate,
-                                         ctrl_p.get('measurement.velocity_filter_hz', 0.0))
     return {'spectral_radius': rho, 'stable': rho < 1.0,
-            'note': 'sampled linear loop on the full plant' + (' (PSMC linear region)' if kind == 'psmc_aac' else '')}
+            'note': 'sampled linear loop on the full plant'
+                    + (' (PSMC linear region)' if ctrl_p.get('controller_type') == 'psmc_aac' else '')}
 
 
 def psmc_diagnostics(bag: str, ctrl_p: dict) -> dict:
