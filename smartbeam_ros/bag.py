@@ -40,7 +40,7 @@ from typing import Any, Iterable, Iterator, Mapping
 import yaml
 
 from . import __version__
-from .params import ConfigError
+from .params import ConfigError, read_yaml
 
 VERSION = 9                      # rosbag2_bagfile_information version (Jazzy, Kilted)
 STORAGE_ID = 'mcap'
@@ -548,15 +548,7 @@ class BagReader:
 
     @staticmethod
     def _read_bag_info(meta: str) -> dict:
-        try:
-            with open(meta, encoding='utf-8') as f:
-                doc = yaml.safe_load(f)
-        except yaml.YAMLError as exc:
-            mark = getattr(exc, 'problem_mark', None)
-            where = f' at line {mark.line + 1}' if mark else ''
-            raise BagError(f'{meta}: not valid YAML{where}') from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise BagError(f'{meta}: cannot read ({exc.__class__.__name__})') from None
+        doc = read_yaml(meta, error=BagError)
         info = doc.get('rosbag2_bagfile_information') if isinstance(doc, dict) else None
         if not isinstance(info, dict):
             raise BagError(f'{meta}: not a rosbag2 metadata file (no rosbag2_bagfile_information)')

@@ -13,6 +13,7 @@ rclpy does (``beam: {length: 0.3}`` -> ``beam.length``).
 from __future__ import annotations
 
 import math
+import os
 import re
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
@@ -37,6 +38,26 @@ _Loader.add_implicit_resolver(
 
 def yaml_load(stream):
     return yaml.load(stream, Loader=_Loader)
+
+
+def read_yaml(path: str, what: str | None = None, error=None):
+    """The YAML document in ``path``, or ``error`` (ConfigError) with one line naming
+    ``what`` (default: the path) and the problem."""
+    error = error or ConfigError
+    what = what or path
+    try:
+        with open(path, encoding='utf-8') as f:
+            return yaml_load(f)
+    except FileNotFoundError:
+        raise error(f'{what}: not found') from None
+    except IsADirectoryError:
+        raise error(f'{what}: is a directory, not a file') from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, 'problem_mark', None)
+        line = f' at line {mark.line + 1}' if mark else ''
+        raise error(f'{what}: not valid YAML{line}') from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f'{what}: cannot read ({exc.__class__.__name__})') from None
 
 
 class ConfigError(ValueError):
@@ -203,19 +224,11 @@ def _node_keys(node_name: str | None) -> list[str]:
 
 def _sections(path: str) -> list[tuple[str, dict[str, Any]]]:
     """(section key, flat parameters) of one ROS 2 parameter file, in file order."""
-    try:
-        with open(path, encoding='utf-8') as f:
-            doc = yaml_load(f)
-    except FileNotFoundError:
-        raise ConfigError(f'{path}: parameter file not found') from None
-    except IsADirectoryError:
-        raise ConfigError(f'{path}: is a directory, not a parameter file') from None
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        line = f' at line {mark.line + 1}' if mark else ''
-        raise ConfigError(f'{path}: not valid YAML{line}') from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f'{path}: cannot read ({exc.__class__.__name__})') from None
+    if not os.path.exists(path):
+        raise ConfigError(f'{path}: parameter file not found')
+    if os.path.isdir(path):
+        raise ConfigError(f'{path}: is a directory, not a parameter file')
+    doc = read_yaml(path)
     if doc is None:
         return []
     if not isinstance(doc, dict):

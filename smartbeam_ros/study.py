@@ -73,10 +73,8 @@ import time
 from dataclasses import dataclass, field
 from typing import Sequence
 
-import yaml
-
 from .analysis import jsonable
-from .params import ConfigError, yaml_load
+from .params import ConfigError, read_yaml
 
 STUDY_PREFIX = 'study_'
 CONTROLLER_PREFIX = 'controller_'
@@ -253,15 +251,7 @@ def load_study(name_or_path: str) -> Study:
     from .runconfig import MODES
     path = find_study(name_or_path)
     where = f'study file {path}'
-    try:
-        with open(path, encoding='utf-8') as f:
-            doc = yaml_load(f)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, 'problem_mark', None)
-        line = f' at line {mark.line + 1}' if mark else ''
-        raise ConfigError(f'{where}: not valid YAML{line}') from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f'{where}: cannot read ({exc.__class__.__name__})') from None
+    doc = read_yaml(path, where)
     if not isinstance(doc, dict) or not isinstance(doc.get('study'), dict):
         raise ConfigError(f'{where}: expected a mapping with a "study" key (see smartbeam_ros/study.py)')
     _unknown(doc, ('study',), where)
