@@ -1,9 +1,9 @@
-"""Bag analysis: metrics, a table and figures from recorded runs.
+"""Run analysis: metrics, a table and figures from recorded runs (no ROS import).
 
-Each bag is read through ``bag.BagReader`` (imported lazily: this module
-itself has no ROS import). Its stored run configuration (RunConfig.to_dict)
-gives the controller, the disturbance description, the voltage limit, the
-sample rate, the mode and the plant parameters; the metrics come from
+A recording arrives here as arrays (``recordings.load_run`` reads them from a
+bag) with its stored run configuration (RunConfig.to_dict), which gives the
+controller, the disturbance description, the voltage limit, the sample rate,
+the mode and the plant parameters; the metrics come from
 ``metrics.compute_metrics``, the same function ``smartbeam simulate`` uses.
 
 Time base (docs/architecture.md): in ``simulation`` and ``lockstep`` bags no
@@ -29,6 +29,7 @@ from typing import Iterable
 import numpy as np
 
 from . import topics
+from .formatting import jsonable, markdown_table as _table, numbers
 
 METRIC_COLUMNS = (
     ('q_peak', 'q peak'), ('q_rms', 'q RMS'), ('settling_time_s', 'settling (s)'),
@@ -98,23 +99,8 @@ class Analysis:
                 'outputs': list(self.outputs)}
 
 
-class _Unusable(Exception):
+class Unusable(Exception):
     """A bag that cannot be analysed (message: one line naming it)."""
-
-
-def jsonable(obj):
-    """Plain JSON types; numpy scalars/arrays converted, NaN and inf become None."""
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, (np.floating, float)):
-        return float(obj) if math.isfinite(obj) else None  # strict JSON has no NaN
-    if isinstance(obj, np.integer):
-        return int(obj)
-    return obj
 
 
 # ------------------------------------------------------------- one bag
@@ -151,48 +137,27 @@ def _disturbance(cfg: dict, recorded, t0_ns: int, path: str, warn) -> dict:
     return {'kind': 'none', 'start': 0.0, 'end_time': 0.0, 'period': None}
 
 
-def load_run(path: str, problems: list[Problem]) -> Run:
-    """Read one bag into a Run; raises _Unusable or bag.BagError; appends warnings."""
-    from .bag import BagReader
+def run_from_arrays(path: str, cfg: dict, arrays: dict, dims: list, truncated: bool,
+                    problems: list[Problem]) -> Run:
+    """A Run from a recording's arrays: ``arrays`` {topic: (log_ns, data)} with at least
+    the modal state and the actuator voltages, ``dims`` the modal state's layout and
+    ``cfg`` the stored run configuration. Raises Unusable; appends warnings."""
     from .metrics import compute_metrics
 
     def warn(message: str) -> None:
         problems.append(Problem(path, message, False))
 
-    reader = BagReader(path)
-    for w in reader.warnings:
-        warn(w)
-    have = ', '.join(sorted(reader.topics)) or 'none'
-    if not any(reader.message_counts.values()):
-        cut = '; truncated before the first chunk' if reader.truncated else ''
-        raise _Unusable(f'{path}: empty bag (no messages{cut})')
-    for topic in (topics.MODAL_STATE, topics.ACTUATOR):
-        if topic not in reader.topics:
-            raise _Unusable(f'{path}: no {topic} topic, so not a smartbeam run (topics: {have})')
-        if not reader.message_counts.get(topic):
-            raise _Unusable(f'{path}: no messages on {topic}')
-    cfg = reader.metadata
-    if not cfg:
-        warn(f'{path}: no run configuration stored; controller and disturbance unknown, '
-             'time from log time')
-
-    wanted = [topics.MODAL_STATE, topics.ACTUATOR]
-    if (reader.topics.get(topics.DISTURBANCE) == reader.topics[topics.MODAL_STATE]
-            and not isinstance(cfg.get('disturbance_info'), dict)):  # only to infer its extent
-        wanted.append(topics.DISTURBANCE)
-    arrays = reader.arrays_many(wanted)  # one pass over the file
     q_ns, X = arrays[topics.MODAL_STATE]
     va_ns, VA = arrays[topics.ACTUATOR]
-    dims = reader.dims(topics.MODAL_STATE)
     n_modes = dims[1][1] if len(dims) == 2 else X.shape[1] // 2
     if X.shape[1] != 2 * n_modes or n_modes < 1:
-        raise _Unusable(f'{path}: {topics.MODAL_STATE} has {X.shape[1]} values per message, '
+        raise Unusable(f'{path}: {topics.MODAL_STATE} has {X.shape[1]} values per message, '
                         f'expected q and qdot of {n_modes} modes')
 
     mode, rate = cfg.get('mode'), _rate(cfg)
     if mode in INDEXED_MODES and rate:
         n = min(len(X), len(VA))
-        if len(X) != len(VA) and not reader.truncated:
+        if len(X) != len(VA) and not truncated:
             warn(f'{path}: {len(X)} modal-state but {len(VA)} actuator messages in a {mode} '
                  f'bag; using the first {n}')
         t = _indexed_times(n, rate)
@@ -215,71 +180,26 @@ def load_run(path: str, problems: list[Problem]) -> Run:
     try:
         metrics = compute_metrics(t, q, v_a, dist, vlim)
     except (ValueError, TypeError, KeyError) as exc:
-        raise _Unusable(f'{path}: metrics cannot be computed ({exc})') from None
+        raise Unusable(f'{path}: metrics cannot be computed ({exc})') from None
     controller = cfg.get('controller')
     disturbance = cfg.get('disturbance') if isinstance(cfg.get('disturbance'), str) else dist.get('kind')
     return Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
-               metrics=metrics, truncated=reader.truncated, mode=mode, sample_rate=rate,
+               metrics=metrics, truncated=truncated, mode=mode, sample_rate=rate,
                time_base=time_base, t=t, q=q, v_a=v_a, config=cfg)
 
 
-# ------------------------------------------------------------- many bags
-def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
-                 frf_x: float | None = None) -> Analysis:
-    """Analyse every bag; with ``out_dir`` write metrics.md, metrics.json and the figures.
-
-    ``frf_x`` is the position (m) of the frequency response, default 0.3 L.
-    Never raises for bad bags: they become Problems (see Analysis.fatal).
-    """
-    from .bag import BagError
-
-    result = Analysis()
-    for path in paths:
-        path = str(path)
-        try:
-            result.runs.append(load_run(path, result.problems))
-        except (BagError, _Unusable) as exc:
-            result.problems.append(Problem(path, _one_line(exc), True))
-        except Exception as exc:  # noqa: BLE001 - one bad bag must not stop the others
-            result.problems.append(Problem(path, f'{path}: cannot be analysed '
-                                                 f'({exc.__class__.__name__}: {_one_line(exc)})', True))
-    if out_dir is not None:
-        try:
-            write_outputs(result, out_dir, frf_x)
-        except OSError as exc:
-            result.problems.append(Problem(out_dir, f'{out_dir}: cannot write the analysis '
-                                                    f'({exc.strerror or exc})', True))
-        except Exception as exc:  # noqa: BLE001 - the table on stdout is still worth having
-            result.problems.append(Problem(out_dir, f'{out_dir}: cannot write the analysis '
-                                                    f'({exc.__class__.__name__}: {_one_line(exc)})', True))
-    return result
-
-
-def _one_line(exc: BaseException) -> str:
+def one_line(exc: BaseException) -> str:
+    """The first line of an exception's message (its class name when it has none)."""
     text = str(exc).strip()
     return text.splitlines()[0] if text else exc.__class__.__name__
-
-
-def _fmt(value) -> str:
-    if value is None:
-        return '-'
-    if isinstance(value, (list, tuple)):
-        return ', '.join(_fmt(v) for v in value)
-    if isinstance(value, float):
-        return f'{value:.3g}' if math.isfinite(value) else str(value)
-    return str(value)
 
 
 def markdown_table(runs: Iterable[Run]) -> str:
     """One row per run; per-mode and per-actuator metrics as comma-separated lists."""
     head = ['bag', 'controller', 'disturbance'] + [label for _, label in METRIC_COLUMNS] + ['truncated']
-    lines = ['| ' + ' | '.join(head) + ' |', '|' + '---|' * len(head)]
-    for r in runs:
-        cells = [os.path.basename(os.path.normpath(r.bag)), r.controller, r.disturbance]
-        cells += [_fmt(r.metrics.get(key)) for key, _ in METRIC_COLUMNS]
-        cells.append('yes' if r.truncated else 'no')
-        lines.append('| ' + ' | '.join(cells) + ' |')
-    return '\n'.join(lines) + '\n'
+    return _table(head, ([os.path.basename(os.path.normpath(r.bag)), r.controller, r.disturbance]
+                         + [numbers(r.metrics.get(key), ', ', 3) for key, _ in METRIC_COLUMNS]
+                         + ['yes' if r.truncated else 'no'] for r in runs))
 
 
 def _safe(name: str) -> str:

@@ -12,7 +12,6 @@ Ratios, not absolute numbers, are what compares across these shared machines.
 """
 from __future__ import annotations
 
-import json
 import os
 import subprocess
 import sys
@@ -24,8 +23,8 @@ PONG = '/smartbeam_bench/pong'
 
 
 def _qos():
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE)
+    from .qos import replay_qos
+    return replay_qos(10)  # reliable, keep-last 10: the default publisher profile
 
 
 def echo_main(argv=None) -> int:
@@ -95,15 +94,15 @@ def ping_pong(n: int = 5000, env=None) -> dict:
 
 
 def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str) -> dict:
-    from .graph import run_graph
+    from .experiment import run_graph
     from .runconfig import build_run_config
     cfg = build_run_config(controller='pd', disturbance='sine', sample_rate=rate, duration=duration,
                            mode=mode)
     out = os.path.join(work, f'{mode}_{int(rate)}')
-    status = run_graph(cfg, out, domain_id=domain_id)
-    stats = status.get('plant_stats') or {}
-    row = {'mode': mode, 'rate_hz': rate, 'duration_s': duration, 'ok': status['ok'],
-           'errors': status['errors'], 'steps': stats.get('steps'),
+    result = run_graph(cfg, out, domain_id=domain_id)
+    stats = result.plant_stats or {}
+    row = {'mode': mode, 'rate_hz': rate, 'duration_s': duration, 'ok': result.ok,
+           'errors': result.errors, 'steps': stats.get('steps'),
            'loop_wall_s': stats.get('loop_wall_s')}
     if stats.get('steps') and stats.get('loop_wall_s'):
         row['steps_per_s'] = stats['steps'] / stats['loop_wall_s']
@@ -156,28 +155,6 @@ def format_results(r: dict) -> str:
     for name, ok in r['targets'].items():
         lines.append(f"target {name}: {'met' if ok else 'MISSED'}")
     return '\n'.join(lines)
-
-
-def register(subparsers):
-    p = subparsers.add_parser('bench', help='measure graph throughput and real-time latency',
-                              description=__doc__.split('\n\n')[0])
-    p.add_argument('--json', action='store_true', help='print one JSON object')
-    p.add_argument('--lockstep-steps', type=int, default=20000, metavar='N')
-    p.add_argument('--realtime-seconds', type=float, default=20.0, metavar='S')
-    p.add_argument('--domain-id', type=int, default=None, metavar='N')
-    p.set_defaults(handler=_run)
-    return p
-
-
-def _run(args) -> int:
-    from .params import ConfigError
-    if args.lockstep_steps < 100:
-        raise ConfigError(f'--lockstep-steps {args.lockstep_steps} is invalid; allowed: >= 100')
-    if not args.realtime_seconds > 0:
-        raise ConfigError(f'--realtime-seconds {args.realtime_seconds!r} is invalid; allowed: > 0')
-    r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id)
-    print(json.dumps(r, indent=2) if args.json else format_results(r))
-    return 0
 
 
 if __name__ == '__main__':

@@ -1,8 +1,8 @@
 """Modal vibration controllers: off, PD, and PSMC+AAC (pure numpy, no ROS import).
 
 Everything here works per mode in the controller's *own* modal coordinates
-(mass-normalised by default, see ../shared/design/model.md and
-../shared/design/control.md) and regulates to q_d = 0. T is the sample period.
+(mass-normalised by default, see docs/model.md and docs/control.md)
+and regulates to q_d = 0. T is the sample period.
 
 Measurement (paper Eq. 10-12), done by :class:`ModalController`:
 
@@ -543,7 +543,6 @@ class ModalController:
         self._zero_diag = np.zeros((len(DIAGNOSTIC_ROWS), self.n_modes))
         self.samples = 0
         self._diag = np.zeros((len(DIAGNOSTIC_ROWS), self.n_modes))
-        self.last_v_a = np.zeros(self.n_actuators)
 
     def validate_changes(self, changes: Mapping[str, Any]) -> dict:
         """The full parameter dict after ``changes``; raises ConfigError, applies nothing."""
@@ -579,10 +578,6 @@ class ModalController:
         self.stability_warning = check_stability(self.model, self.model, new, self.T)
 
     # ---------------------------------------------------------------- step
-    def estimate(self, v_s) -> np.ndarray:
-        """q_hat = alpha^+ v_s."""
-        return self._pinv_alpha @ v_s
-
     def step(self, v_s) -> np.ndarray:
         """One sample: v_s (N_s,) -> v_a (N_a,). Pending parameter changes apply first."""
         v_s = np.asarray(v_s, dtype=float)
@@ -633,5 +628,4 @@ class ModalController:
         self._edot = edot
         self._diag = diag
         self.samples += 1
-        self.last_v_a = v_a
         return v_a

@@ -12,8 +12,9 @@ model.MODEL_PARAMS load.*); this module only produces the time function.
 - ``sine``: h = A sin(2 pi f (t - start) + phase) for t >= start (same edge
   tolerance), else 0. Persistent: end_time None, period 1/f.
 
-Presets (paper): ``impulse`` 1 N / 1 s (abstract and section 3 intro; the
-default reading), ``impulse_10n`` 10 N / 2 s (section 3.2), ``sine`` 0.5 N / 20 Hz.
+The paper's presets are parameter files, ``config/disturbance_<name>.yaml``
+(``impulse`` 1 N / 1 s, abstract and section 3 intro, the default reading;
+``impulse_10n`` 10 N / 2 s, section 3.2; ``sine`` 0.5 N / 20 Hz; ``none``).
 """
 from __future__ import annotations
 
@@ -40,18 +41,6 @@ DISTURBANCE_PARAMS = spec_table([
     ParamSpec('disturbance.sine.start', 0.0, 'double', 'Sine start time', 's', low=0.0),
     ParamSpec('disturbance.sine.phase', 0.0, 'double', 'Sine phase at the start time', 'rad'),
 ])
-
-PRESETS: dict[str, dict[str, Any]] = {
-    'none': {'disturbance.type': 'none'},
-    'impulse': {'disturbance.type': 'impulse', 'disturbance.impulse.peak': 1.0,
-                'disturbance.impulse.width': 1.0, 'disturbance.impulse.start': 0.0},
-    'impulse_10n': {'disturbance.type': 'impulse', 'disturbance.impulse.peak': 10.0,
-                    'disturbance.impulse.width': 2.0, 'disturbance.impulse.start': 0.0},
-    'sine': {'disturbance.type': 'sine', 'disturbance.sine.amplitude': 0.5,
-             'disturbance.sine.frequency': 20.0, 'disturbance.sine.start': 0.0,
-             'disturbance.sine.phase': 0.0},
-}
-
 
 class Disturbance:
     """h(t) from a flat parameter dict (validated with DISTURBANCE_PARAMS, unknown keys ignored)."""

@@ -1,11 +1,11 @@
 """The README's parameter reference, generated from the ParamSpecs (no ROS import).
 
-Every node's parameters come from ``runconfig.node_specs()`` (plant_node,
-controller_node, disturbance_node, recorder_node) and
-``nodes.replay_node.REPLAY_PARAMS``: the same tables the nodes declare and the
-command line validates with. Parameters that several nodes declare (the beam
-model and ``sample_rate``, which plant_node and controller_node each have
-their own copy of) are listed once, in a table naming those nodes. The
+Every node's parameters come from ``node_params`` (plant_node,
+controller_node, disturbance_node, recorder_node, replay_node): the same
+tables the nodes declare and the command line validates with. Parameters
+that several nodes declare (the beam model and ``sample_rate``, which
+plant_node and controller_node each have their own copy of) are listed once,
+in a table naming those nodes. The
 generated text sits in the README between ``<!-- params:begin -->`` and
 ``<!-- params:end -->``.
 
@@ -16,53 +16,25 @@ generated text sits in the README between ``<!-- params:begin -->`` and
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from typing import Any
+
+from .formatting import cell as _cell, param_value
+from .outputs import atomic_write
 
 BEGIN = '<!-- params:begin -->'
 END = '<!-- params:end -->'
 
-_NODE_ORDER = ('plant_node', 'controller_node', 'disturbance_node', 'recorder_node', 'replay_node')
-
 
 def all_node_specs() -> dict:
-    """node name -> {param name: ParamSpec}, including replay_node."""
-    from .runconfig import REPLAY_NODE, node_specs
-    specs = dict(node_specs())
-    try:
-        from .nodes.replay_node import REPLAY_PARAMS
-    except ImportError:  # replay_node not written yet
-        REPLAY_PARAMS = None
-    if REPLAY_PARAMS:
-        specs[REPLAY_NODE] = dict(REPLAY_PARAMS)
-    order = {n: i for i, n in enumerate(_NODE_ORDER)}
-    return dict(sorted(specs.items(), key=lambda kv: order.get(kv[0], len(order))))
-
-
-def _cell(text: str) -> str:
-    return str(text).replace('|', '\\|').replace('\n', ' ').strip()
+    """node name -> {param name: ParamSpec}, every node including replay_node."""
+    from .node_params import all_nodes
+    return all_nodes()
 
 
 def format_default(value: Any) -> str:
     """A default as it would be written in a ROS 2 parameter file."""
-    if isinstance(value, bool):
-        return 'true' if value else 'false'
-    if isinstance(value, float):
-        short = f'{value:.6g}'
-        text = short if float(short) == value else repr(value)
-        if 'inf' in text or 'nan' in text:
-            return text
-        mantissa, e, exponent = text.partition('e')
-        if '.' not in mantissa:
-            mantissa += '.0'  # a double stays a double (YAML reads 1e-05 as a string)
-        text = mantissa + e + exponent
-        return text
-    if isinstance(value, (list, tuple)):
-        return '[' + ', '.join(format_default(v) for v in value) + ']'
-    if isinstance(value, str):
-        return repr(value) if value == '' else value
-    return str(value)
+    return param_value(value)
 
 
 def _groups(specs: dict) -> list[tuple[tuple[str, ...], list]]:
@@ -93,7 +65,8 @@ def generate() -> str:
     out = ['Generated from the parameter specifications by `python -m smartbeam_ros.docs_params '
            '--write README.md` (a test checks that it is current). Doubles must be written as '
            'doubles in a parameter file (`1.0`, not `1`). Per-mode gain lists take 1 value '
-           '(every mode) or one per mode.', '']
+           '(every mode) or one per mode. "while running": whether the parameter service of a running '
+           'node accepts a new value (`ros2 param set`); read-only ones are fixed at start-up.', '']
     for nodes, params in _groups(specs):
         if len(nodes) == 1:
             title = f'`{nodes[0]}`'
@@ -102,12 +75,12 @@ def generate() -> str:
             title = ', '.join(names[:-1]) + ' and ' + names[-1] + ' (each node has its own copy)'
         out.append(f'#### {title}')
         out.append('')
-        out.append('| name | default | unit | allowed | description |')
-        out.append('|---|---|---|---|---|')
+        out.append('| name | default | unit | allowed | while running | description |')
+        out.append('|---|---|---|---|---|---|')
         for s in params:
             out.append(f'| `{s.name}` | `{_cell(format_default(s.default))}` | {_cell(s.unit)} | '
-                       f'{_cell(s.allowed())} | {_cell(s.description)}'
-                       + (' (read-only)' if s.read_only else '') + ' |')
+                       f'{_cell(s.allowed())} | {"read-only" if s.read_only else "adjustable"} | '
+                       f'{_cell(s.description)} |')
         out.append('')
     return '\n'.join(out)
 
@@ -157,10 +130,7 @@ def main(argv=None) -> int:
             return 1
         return 0
     if new != text:
-        tmp = f'{path}.tmp{os.getpid()}'
-        with open(tmp, 'w', encoding='utf-8') as f:
-            f.write(new)
-        os.replace(tmp, path)
+        atomic_write(path, new, fsync=False)
     return 0
 
 

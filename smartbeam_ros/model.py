@@ -1,6 +1,6 @@
 """Galerkin modal model of an Euler-Bernoulli beam with bonded piezo patches.
 
-Pure numpy/scipy. Conventions (../shared/design/model.md):
+Pure numpy/scipy. Conventions (docs/model.md):
 
     M q'' + C q' + K q = b_f h(t) + mu v_a        (modal equation, paper Eq. 8/38)
     v_s = alpha q                                 (paper Eq. 10-11)

@@ -1,11 +1,18 @@
-"""Float64MultiArray with a labelled layout, built and read back (nodes, recording, bags).
+"""ROS messages of the topic contract: classes by type name, labelled Float64MultiArrays.
 
 ``dims`` are (label, size, stride) tuples, outermost first, as ``topics.layout``
 returns them; data_offset is always 0.
 """
 from __future__ import annotations
 
+import importlib
 from typing import Sequence
+
+
+def message_class(type_name: str):
+    """The message class of a ROS type name such as ``std_msgs/msg/Float64MultiArray``."""
+    pkg, kind, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{pkg}.{kind}'), name)
 
 
 def make_array(data, dims: Sequence[tuple[str, int, int]] = ()):

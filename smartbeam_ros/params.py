@@ -298,11 +298,6 @@ def parse_override(text: str) -> tuple[str, Any]:
     return name.strip(), value
 
 
-def select(values: Mapping[str, Any], specs: Mapping[str, ParamSpec]) -> dict[str, Any]:
-    """The subset of ``values`` that ``specs`` knows about."""
-    return {k: v for k, v in values.items() if k in specs}
-
-
 def per_mode(values: Sequence[float], n: int, name: str) -> list[float]:
     """A gain list of length 1 (same for every mode) or exactly n."""
     values = list(values)

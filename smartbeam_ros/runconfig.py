@@ -20,116 +20,19 @@ from typing import Any, Sequence
 import yaml
 
 from . import __version__
-from .params import ConfigError, ParamSpec, load_param_files, resolve, spec_table
-from .topics import RECORDED_TOPICS
+from .locations import preset_file, preset_names
+from .node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, known_names, run_nodes
+from .params import ConfigError, load_param_file, load_param_files, resolve
 
-PLANT_NODE = 'plant_node'
-CONTROLLER_NODE = 'controller_node'
-DISTURBANCE_NODE = 'disturbance_node'
-RECORDER_NODE = 'recorder_node'
-REPLAY_NODE = 'replay_node'
-
-MODES = ('lockstep', 'realtime')
-
-# Shared by plant and controller: both must agree on the sample period.
-SAMPLE_RATE = ParamSpec('sample_rate', 1000.0, 'double', 'Sample rate of the loop', 'Hz',
-                        low=0.0, low_open=True, high=100000.0)
-
-# Every node's data-topic QoS: keep-all lets a slow subscriber (the recorder)
-# slow the lockstep loop down instead of losing samples; in real time nothing
-# may block, so a bounded keep-last queue is used there.
-QOS_DEPTH = ParamSpec('qos_depth', 0, 'int',
-                      'Data topics: 0 = reliable keep-all (lockstep: lossless back-pressure); '
-                      'N > 0 = reliable keep-last N (real time: publishing never blocks)',
-                      low=0, high=100000)
-
-# Real time on a loaded machine: the loop's two ends may run under SCHED_FIFO.
-REALTIME_PRIORITY = ParamSpec('realtime_priority', 0, 'int',
-                              'SCHED_FIFO priority for every thread of the node (0: normal '
-                              'scheduling; needs CAP_SYS_NICE, else a warning and normal scheduling)',
-                              low=0, high=98)
-
-PLANT_PARAMS = spec_table([
-    SAMPLE_RATE,
-    QOS_DEPTH,
-    REALTIME_PRIORITY,
-    ParamSpec('mode', 'lockstep', 'string',
-              'lockstep: the plant steps only when the controller and disturbance answered '
-              '(simulated time on /clock); realtime: wall-clock timer, zero-order hold',
-              choices=MODES),
-    ParamSpec('duration', 0.0, 'double', 'Run length; 0 runs until the node is stopped', 's', low=0.0),
-    ParamSpec('step_timeout', 5.0, 'double',
-              'Lockstep: how long to wait for a node to answer a step before failing the run', 's',
-              low=0.0, low_open=True),
-    ParamSpec('start_timeout', 30.0, 'double',
-              'How long to wait for the controller, disturbance and recorder to connect', 's',
-              low=0.0, low_open=True),
-    ParamSpec('watchdog_timeout', 0.02, 'double',
-              'Real-time: actuation is set to zero when no command arrived for this long', 's',
-              low=0.0, low_open=True),
-    ParamSpec('wait_for_recorder', False, 'bool',
-              'Start only after recorder_node reports that every recorded topic is connected'),
-    ParamSpec('start_settle', 0.5, 'double',
-              'After the graph is connected, wait this long before sample 0 so that the other '
-              "nodes' publishers also finish matching the recorder (DDS matches each side "
-              'separately)', 's', low=0.0, high=60.0),
-    ParamSpec('progress_interval', 0.0, 'double',
-              'Print "progress k/K" to stdout this often (0: never)', 's', low=0.0),
-])
-
-# The disturbance node's own loop (the force itself is disturbance.DISTURBANCE_PARAMS).
-DISTURBANCE_NODE_PARAMS = spec_table([
-    QOS_DEPTH,
-    ParamSpec('trigger', 'clock', 'string',
-              'clock: one value per /clock tick (lockstep); timer: own wall-clock timer (real time)',
-              choices=('clock', 'timer')),
-    ParamSpec('publish_rate', 1000.0, 'double', 'Timer rate when trigger is timer', 'Hz',
-              low=0.0, low_open=True, high=100000.0),
-])
+CONTROLLER_PRESET_PREFIX = 'controller_'
+DISTURBANCE_PRESET_PREFIX = 'disturbance_'
 
 
-RECORDER_PARAMS = spec_table([
-    QOS_DEPTH,
-    ParamSpec('output', '', 'string',
-              'Bag directory to create (must not exist); empty: rosbag2_YYYY_MM_DD-HH_MM_SS in the '
-              'working directory, as ros2 bag record names it'),
-    ParamSpec('topics', list(RECORDED_TOPICS), 'string_array', 'Topics to record'),
-    ParamSpec('chunk_size', 262144, 'int',
-              'MCAP chunk size: a crash loses at most the last, unfinished chunk', 'bytes',
-              low=1024, high=64 * 1024 * 1024),
-    ParamSpec('chunk_duration', 1.0, 'double',
-              'Close a chunk at least this often, so a crash loses at most this much data', 's',
-              low=0.0, low_open=True),
-    ParamSpec('run_config', '', 'string',
-              'JSON description of the run, stored in the bag (smartbeam run fills it in)'),
-])
-
-
-def _lazy_specs():
-    # Imported here so that `smartbeam model` does not pay for the controller stack.
-    from .controllers import CONTROLLER_PARAMS
-    from .disturbance import DISTURBANCE_PARAMS, PRESETS
-    from .model import MODEL_PARAMS
-    return MODEL_PARAMS, CONTROLLER_PARAMS, DISTURBANCE_PARAMS, PRESETS
-
-
-def node_specs() -> dict[str, dict[str, ParamSpec]]:
-    """Every node's parameter table (the nodes declare exactly these)."""
-    model, ctrl, dist, _ = _lazy_specs()
-    return {
-        PLANT_NODE: {**model, **PLANT_PARAMS},
-        CONTROLLER_NODE: {**model, **ctrl, 'sample_rate': SAMPLE_RATE, 'qos_depth': QOS_DEPTH,
-                          'realtime_priority': REALTIME_PRIORITY},
-        DISTURBANCE_NODE: {**dist, **DISTURBANCE_NODE_PARAMS},
-        RECORDER_NODE: dict(RECORDER_PARAMS),
-    }
-
-
-def _known_everywhere(specs: dict[str, dict[str, ParamSpec]]) -> set[str]:
-    names: set[str] = set()
-    for table in specs.values():
-        names |= set(table)
-    return names
+def disturbance_presets() -> dict[str, dict[str, Any]]:
+    """Disturbance presets by name: the disturbance_node section of each
+    config/disturbance_<name>.yaml (the one definition of the presets)."""
+    return {name: load_param_file(preset_file(DISTURBANCE_PRESET_PREFIX, name), [DISTURBANCE_NODE])
+            for name in preset_names(DISTURBANCE_PRESET_PREFIX)}
 
 
 def unflatten(flat: dict[str, Any]) -> dict[str, Any]:
@@ -241,9 +144,9 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
     ``overrides`` apply to every node that knows the name (like ``-p`` on all).
     """
     from .controllers import CONTROLLER_TYPES
-    specs = node_specs()
-    _, _, _, presets = _lazy_specs()
-    known = _known_everywhere(specs)
+    specs = run_nodes()
+    presets = disturbance_presets()
+    known = known_names()
     files = list(param_files or ())
     if disturbance is not None and disturbance not in presets:
         raise ConfigError(f'disturbance {disturbance!r} is invalid; allowed: one of '

@@ -47,7 +47,3 @@ def layout(topic: str, n_modes: int = 0, n_sensors: int = 0, n_actuators: int = 
         return [(','.join(DIAGNOSTIC_ROWS), rows, rows * n_modes), ('mode', n_modes, n_modes)]
     raise KeyError(topic)
 
-
-def expected_length(topic: str, n_modes: int = 0, n_sensors: int = 0, n_actuators: int = 0) -> int:
-    dims = layout(topic, n_modes, n_sensors, n_actuators)
-    return dims[0][2]

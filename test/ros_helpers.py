@@ -3,7 +3,8 @@ import signal
 import subprocess
 import time
 
-from smartbeam_ros.graph import find_executable, ros_env
+from smartbeam_ros.graph import ros_env
+from smartbeam_ros.locations import find_executable
 
 
 class Proc:

@@ -1,4 +1,4 @@
-"""recording.py, analysis.py, plots.py and `smartbeam analyze` (cli_analyze).
+"""recordings.py, analysis.py, plots.py and `smartbeam analyze` (cli/analyze.py).
 
 Simulation bags are checked with independent readers (rosbags, mcap_ros2);
 analysis must reproduce compute_metrics on the arrays that were recorded,
@@ -21,11 +21,10 @@ import numpy as np
 import pytest
 
 from smartbeam_ros import topics
-from smartbeam_ros.analysis import analyze_bags
 from smartbeam_ros.bag import BagReader, BagWriter
 from smartbeam_ros.metrics import compute_metrics
 from smartbeam_ros.model import MODEL_PARAMS
-from smartbeam_ros.recording import write_simulation_bag
+from smartbeam_ros.recordings import analyze_bags, write_simulation_bag
 from smartbeam_ros.simulation import SimResult, sample_time_ns
 
 RATE = 1000.0
@@ -159,7 +158,7 @@ def test_analysis_reproduces_metrics_and_writes_figures(study, tmp_path):
 
 def test_analysis_of_a_simulate_run_matches_simulate(tmp_path):
     """`simulate --out` then `analyze` gives the numbers `simulate --json` prints."""
-    from smartbeam_ros.cli_simulate import simulate_config
+    from smartbeam_ros.experiment import simulate_config
     from smartbeam_ros.runconfig import build_run_config
     cfg = build_run_config(controller='pd', disturbance='impulse', duration=1.5)
     res, metrics = simulate_config(cfg)
@@ -201,7 +200,7 @@ def test_realtime_bag_uses_log_time_and_holds_the_last_command(tmp_path):
 
 
 def _cli(argv, capsys):
-    from smartbeam_ros import cli_analyze
+    from smartbeam_ros.cli import analyze as cli_analyze
     parser = argparse.ArgumentParser(prog='smartbeam')
     cli_analyze.register(parser.add_subparsers(dest='command'))
     args = parser.parse_args(['analyze', *argv])
@@ -266,7 +265,7 @@ def test_cli_table_and_outputs(study, tmp_path, capsys):
 def test_cli_process_never_prints_a_traceback(tmp_path):
     env = dict(os.environ, ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST')
     (tmp_path / 'x.mcap').write_bytes(b'\x89MCAP0\r\n' + b'\x00' * 40)
-    proc = subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli_analyze', 'analyze',
+    proc = subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli', 'analyze',
                            str(tmp_path / 'missing'), str(tmp_path / 'x.mcap')],
                           capture_output=True, text=True, env=env, timeout=60)
     assert proc.returncode == 2
@@ -278,7 +277,7 @@ _CHILD = textwrap.dedent('''
     import sys
     sys.path.insert(0, sys.argv[2])
     from test_analysis import fake_result, run_config
-    from smartbeam_ros.recording import write_simulation_bag
+    from smartbeam_ros.recordings import write_simulation_bag
     res = fake_result('pd', 'impulse', K=400000)  # far more than is written before the kill
     write_simulation_bag(res, sys.argv[1], run_config('pd', 'impulse'), chunk_duration=0.2)
 ''')

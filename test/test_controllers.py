@@ -7,7 +7,10 @@ import pytest
 from smartbeam_ros.controllers import (CONTROLLER_PARAMS, CONTROLLER_TYPES, AACompensator,
                                        ModalController, PSMCLaw, check_stability,
                                        pd_closed_loop_spectral_radius)
-from smartbeam_ros.disturbance import PRESETS, Disturbance
+from smartbeam_ros.disturbance import Disturbance
+from smartbeam_ros.runconfig import disturbance_presets
+
+PRESETS = disturbance_presets()
 from smartbeam_ros.model import BeamModel
 from smartbeam_ros.params import ConfigError
 from smartbeam_ros.simulation import simulate

@@ -5,7 +5,10 @@ import math
 import numpy as np
 import pytest
 
-from smartbeam_ros.disturbance import DISTURBANCE_PARAMS, DISTURBANCE_TYPES, PRESETS, Disturbance
+from smartbeam_ros.disturbance import DISTURBANCE_PARAMS, DISTURBANCE_TYPES, Disturbance
+from smartbeam_ros.runconfig import disturbance_presets
+
+PRESETS = disturbance_presets()
 from smartbeam_ros.params import ConfigError
 from smartbeam_ros.simulation import sample_time_ns
 

@@ -15,10 +15,10 @@ import pytest
 
 from smartbeam_ros import topics
 from smartbeam_ros.bag import BagReader
-from smartbeam_ros.cli_simulate import simulate_config
-from smartbeam_ros.graph import Graph, ros_env, run_graph
-from smartbeam_ros.runconfig import (CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE,
-                                     build_run_config)
+from smartbeam_ros.experiment import run_graph, simulate_config
+from smartbeam_ros.graph import Graph, ros_env
+from smartbeam_ros.node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE
+from smartbeam_ros.runconfig import build_run_config
 
 CASES = [(c, d) for c in ('off', 'pd', 'psmc_aac') for d in ('impulse', 'sine')]
 
@@ -34,7 +34,7 @@ def test_lockstep_modal_state_equals_simulation(controller, disturbance, tmp_pat
     duration = 1.2 if disturbance == 'impulse' else 0.4
     cfg = build_run_config(controller, disturbance, duration=duration)
     status = run_graph(cfg, str(tmp_path / 'bag'), domain_id=ros_domain)
-    assert status['ok'], status['errors']
+    assert status.ok, status.errors
     got = _state(tmp_path / 'bag')
     ref, _ = simulate_config(cfg)
     expected = np.hstack([ref.q, ref.qdot])

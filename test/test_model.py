@@ -9,7 +9,7 @@ Nothing here compares the model with its own output. The references are:
 - numerical quadrature (scipy.integrate.quad, dense Simpson) of the defining
   integrals m_ij, k_ij, mu_ik, g_i;
 - the raw paper constants (Table 1, Table 2, PZT-5A data) and the reference
-  table in ../shared/design/model.md;
+  table in docs/model.md;
 - closed-form static beam solutions (Roark) for the modal series;
 - the analytic damped free/forced response of each mode and scipy's solve_ivp
   for the zero-order-hold discretisation;

@@ -13,7 +13,7 @@ import pytest
 
 from ros_helpers import Proc, spin_until, wait_node
 
-from smartbeam_ros.graph import find_executable
+from smartbeam_ros.locations import find_executable
 from smartbeam_ros.runconfig import build_run_config
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -107,13 +107,13 @@ def test_parameter_service_rejects_invalid_values(tester, ros_domain, tmp_path):
 
 def _array_pub(tester, topic):
     from std_msgs.msg import Float64MultiArray
-    from smartbeam_ros.nodes.common import data_qos
+    from smartbeam_ros.qos import data_qos
     return tester.create_publisher(Float64MultiArray, topic, data_qos())
 
 
 def test_controller_drops_malformed_sensor_messages(tester, ros_domain, tmp_path):
     from std_msgs.msg import Float64MultiArray
-    from smartbeam_ros.nodes.common import data_qos
+    from smartbeam_ros.qos import data_qos
     proc = Proc('controller_node', ['--ros-args', '-p', 'controller_type:=pd'], ros_domain, tmp_path)
     got = []
     try:
@@ -141,7 +141,7 @@ def test_plant_drops_malformed_inputs_and_never_applies_them(tester, ros_domain,
     """The tester plays controller and disturbance; every answer is preceded by junk."""
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64MultiArray
-    from smartbeam_ros.nodes.common import data_qos
+    from smartbeam_ros.qos import data_qos
     cfg = build_run_config('pd', 'none', duration=0.05)
     params = str(tmp_path / 'p.yaml')
     cfg.write_node_params(params, {'plant_node': {'progress_interval': 0.0}})

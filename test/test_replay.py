@@ -9,9 +9,9 @@ import pytest
 
 from smartbeam_ros import topics
 from smartbeam_ros.bag import BagReader
-from smartbeam_ros.cli_simulate import simulate_config
+from smartbeam_ros.experiment import simulate_config
 from smartbeam_ros.graph import ros_env
-from smartbeam_ros.recording import write_simulation_bag
+from smartbeam_ros.recordings import write_simulation_bag
 from smartbeam_ros.runconfig import build_run_config
 
 from ros_helpers import Proc, spin_until
@@ -48,7 +48,7 @@ def test_replay_reproduces_every_message_in_order_with_timing(sim_bag, tester, r
     arrival vs log time), and 95 % of messages arrive within 5 ms of their
     recorded time (after removing the constant transport delay)."""
     from std_msgs.msg import Float64MultiArray
-    from smartbeam_ros.nodes.replay_node import replay_qos
+    from smartbeam_ros.qos import replay_qos
     bag, _ = sim_bag
     got = []
     tester.create_subscription(Float64MultiArray, topics.SENSOR,
@@ -72,7 +72,7 @@ def test_replay_reproduces_every_message_in_order_with_timing(sim_bag, tester, r
 def test_replayed_sensor_stream_drives_controller_to_the_recorded_actuator_stream(
         sim_bag, tester, ros_domain, tmp_path):
     from std_msgs.msg import Float64MultiArray
-    from smartbeam_ros.nodes.common import data_qos
+    from smartbeam_ros.qos import data_qos
     bag, cfg = sim_bag
     config = BagReader(bag).metadata
     params = str(tmp_path / 'controller.yaml')

@@ -8,7 +8,10 @@ import numpy as np
 import pytest
 
 from smartbeam_ros.controllers import ModalController
-from smartbeam_ros.disturbance import PRESETS, Disturbance
+from smartbeam_ros.disturbance import Disturbance
+from smartbeam_ros.runconfig import disturbance_presets
+
+PRESETS = disturbance_presets()
 from smartbeam_ros.model import BeamModel
 from smartbeam_ros.params import ConfigError
 from smartbeam_ros.simulation import SimResult, sample_time_ns, simulate

@@ -7,7 +7,8 @@ import re
 
 import pytest
 
-from smartbeam_ros import study as st
+from smartbeam_ros import locations, study as st
+from smartbeam_ros.study import findings, report, runner
 from smartbeam_ros.params import load_param_file, load_param_files
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -89,10 +90,10 @@ def test_controller_presets_have_the_paper_gains(fname):
 
 @pytest.mark.parametrize('name', sorted(PAPER_DISTURBANCES))
 def test_disturbance_presets_equal_the_paper_and_disturbance_presets(name):
-    from smartbeam_ros.disturbance import PRESETS
+    from smartbeam_ros.runconfig import disturbance_presets
     got = load_param_file(cfg(f'disturbance_{name}.yaml'), ['disturbance_node'])
     assert got == PAPER_DISTURBANCES[name]
-    assert got == PRESETS[name]
+    assert disturbance_presets()[name] == PAPER_DISTURBANCES[name]
     # and build_run_config names the preset from the file alone
     from smartbeam_ros.runconfig import build_run_config
     assert build_run_config(param_files=[cfg(f'disturbance_{name}.yaml')]).disturbance == name
@@ -120,8 +121,9 @@ def _typed_ok(spec, value):
                                         if not os.path.basename(p).startswith('study_')))
 def test_every_parameter_file_is_valid_for_ros(path):
     """Known names, doubles written as doubles (rclpy refuses 1 for a double), no empty lists."""
-    from smartbeam_ros.runconfig import build_run_config, node_specs
-    specs = node_specs()
+    from smartbeam_ros.node_params import run_nodes
+    from smartbeam_ros.runconfig import build_run_config
+    specs = run_nodes()
     for node, table in specs.items():
         for name, value in load_param_files([path], [node]).items():
             if name in table:
@@ -172,9 +174,9 @@ def test_config_dir_from_an_installed_package(tmp_path, monkeypatch):
     for f in glob.glob(os.path.join(CONFIG, '*.yaml')):
         (share / os.path.basename(f)).write_text(open(f).read())
     monkeypatch.setenv('AMENT_PREFIX_PATH', str(prefix))
-    assert st.config_dir() == CONFIG  # a source checkout uses its own files
-    monkeypatch.setattr(st, 'repo_config_dir', lambda: None)
-    assert os.path.samefile(st.config_dir(), share)
+    assert locations.config_dir() == CONFIG  # a source checkout uses its own files
+    monkeypatch.setattr(locations, 'repo_config_dir', lambda: None)
+    assert os.path.samefile(locations.config_dir(), share)
     assert os.path.dirname(st.load_study('paper').runs[0].param_files[0]) == str(share)
 
 
@@ -231,7 +233,7 @@ def _nums(cell):
 
 
 def test_in_process_study_writes_bags_and_a_report_matching_the_bags(tiny_study):
-    from smartbeam_ros.analysis import analyze_bags
+    from smartbeam_ros.recordings import analyze_bags
     code, out = tiny_study
     assert code == 0
     names = ['off_sine', 'pd_sine', 'psmc_aac_sine', 'pd_impulse', 'psmc_short']
@@ -366,8 +368,8 @@ def test_failed_run_leaves_no_report(capsys, tmp_path, monkeypatch):
         if len(calls) == 2:
             raise RuntimeError('controller_node exited with 1: boom')
         return real(cfg, bag)
-    real = st._run_in_process
-    monkeypatch.setattr(st, '_run_in_process', flaky)
+    real = runner._run_in_process
+    monkeypatch.setattr(runner, '_run_in_process', flaky)
     out = tmp_path / 'out'
     code, _, err = smartbeam(['study', '--study', str(path), '--out', str(out), '--in-process'], capsys)
     assert code == 1
@@ -414,7 +416,7 @@ def test_graph_study_of_two_runs_equals_the_in_process_one(capsys, tmp_path, ros
 
 def _sim_rows(study_name, duration=0.3):
     """Rows as run_study builds them, from in-process simulations (no bags)."""
-    from smartbeam_ros.cli_simulate import simulate_config
+    from smartbeam_ros.experiment import simulate_config
     study = st.load_study(study_name)
     rows = []
     for spec, c in zip(study.runs, st.build_configs(study)):
@@ -426,7 +428,7 @@ def _sim_rows(study_name, duration=0.3):
                      'n_modes_plant': c.plant['beam.num_modes'],
                      'n_modes_controller': c.controller_params['beam.num_modes'],
                      'metrics': metrics, 'diagnostics': None,
-                     'stability': st._stability(c.plant, c.controller_params, c.sample_rate),
+                     'stability': findings.stability(c.plant, c.controller_params, c.sample_rate),
                      '_plant_params': c.plant, '_controller_params': c.controller_params,
                      '_disturbance_params': c.disturbance_params})
     return rows
@@ -438,7 +440,7 @@ def test_mismatch_summary_says_what_the_stiffness_error_changes():
     assert list(mis['differences']) == ['beam.youngs_modulus']
     assert mis['loop_unchanged'] is True and mis['alpha_rel_diff'] < 1e-12 and mis['mu_rel_diff'] < 1e-12
     assert close(mis['frequency_ratio'], [math.sqrt(1.1)] * 2, rel=1e-9)
-    assert 'use only alpha and mu' in mis['summary']
+    assert 'use only alpha and mu' in report.mismatch_summary(mis)
     assert st.model_mismatch(_sim_rows('paper', 0.05)) is None and st.spillover(rows) is None
 
 
@@ -451,7 +453,7 @@ def test_spillover_summary():
     sine = by['sine']['ratios_to_open_loop']['pd']['q_rms']
     assert len(sine) == 2 and sine[0] > 1.0  # control spillover excites mode 3 under the sine
     assert by['sine']['stability']['pd']['stable'] is True
-    assert 'mode 3' in sp['summary'] and 'spectral radius' in sp['summary']
+    assert 'mode 3' in report.spillover_summary(sp) and 'spectral radius' in report.spillover_summary(sp)
     # PSMC == PD in the linear region, on the 4-mode plant as well
     v = st.evaluate_claims(rows)
     assert v['claim2']['reproduced'] is True

@@ -14,6 +14,7 @@ import time
 from contextlib import ExitStack
 from typing import Any, Callable, Mapping
 
+from ..locations import ensure_ament_prefix
 from ..params import ConfigError, ParamSpec
 
 # rclpy imports are deferred to functions so `--help` stays fast and ROS-free.
@@ -24,26 +25,6 @@ _PARAM_TYPES = {
     'int_array': 'PARAMETER_INTEGER_ARRAY', 'string_array': 'PARAMETER_STRING_ARRAY',
 }
 _BIG = sys.float_info.max
-
-
-def data_qos(depth: int = 0):
-    """Reliable; keep-all for depth 0 (lockstep: nothing may be dropped, so a
-    slow subscriber applies back-pressure), keep-last ``depth`` otherwise (real
-    time: a dead or slow subscriber must never block the loop)."""
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
-    if depth:
-        return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
-                          reliability=ReliabilityPolicy.RELIABLE,
-                          durability=DurabilityPolicy.VOLATILE)
-    return QoSProfile(history=HistoryPolicy.KEEP_ALL, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
-
-
-def latched_qos():
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy, DurabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
-                      reliability=ReliabilityPolicy.RELIABLE,
-                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def steady_clock():
@@ -73,9 +54,8 @@ def descriptor(spec: ParamSpec):
     return d
 
 
-def declare_specs(node, specs: Mapping[str, ParamSpec], read_only: set[str] | frozenset = frozenset()
-                  ) -> dict[str, Any]:
-    """Declare every spec on the node; return the validated values.
+def declare_specs(node, specs: Mapping[str, ParamSpec]) -> dict[str, Any]:
+    """Declare every spec on the node (read-only as the spec says); return the validated values.
 
     Overrides from --params-file / -p are applied by rclpy here; a wrong type
     or a value out of the descriptor's range becomes a one-line ConfigError.
@@ -84,8 +64,6 @@ def declare_specs(node, specs: Mapping[str, ParamSpec], read_only: set[str] | fr
                                   ParameterException)
     values = {}
     for name, spec in specs.items():
-        if name in read_only and not spec.read_only:
-            spec = ParamSpec(**{**spec.__dict__, 'read_only': True})
         default = spec.default
         if spec.kind.endswith('_array') and not default:
             raise AssertionError(f'{name}: empty array defaults cannot be typed in ROS')
@@ -180,8 +158,9 @@ class ArrayPublisher:
     """Publishes Float64MultiArray with a fixed labelled layout (built once)."""
 
     def __init__(self, node, topic: str, dims, qos=None):
-        from ..msgs import make_array
         from std_msgs.msg import Float64MultiArray
+        from ..msgs import make_array
+        from ..qos import data_qos
         self._msg = make_array([0.0] * dims[0][2], dims)
         self._pub = node.create_publisher(Float64MultiArray, topic, qos or data_qos())
         self.topic = topic
@@ -244,7 +223,7 @@ def run_node(name: str, summary: str, specs_fn: Callable[[], Mapping[str, ParamS
     if wants_help(argv):
         print_help(name, summary, specs_fn())
         return 0
-    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    ensure_ament_prefix()
     import faulthandler
     faulthandler.enable()  # a crash in the middleware still leaves a Python traceback in the log
     import rclpy

@@ -19,21 +19,17 @@ import sys
 import numpy as np
 
 from .. import topics
-from ..runconfig import CONTROLLER_NODE, node_specs
-from .common import (ArrayPublisher, DropCounter, FastSpinner, apply_realtime_priority, data_qos,
-                     declare_specs, finite_array, install_validator, run_node)
+from ..node_params import CONTROLLER_NODE, node_table
+from ..qos import data_qos
+from .common import (ArrayPublisher, DropCounter, FastSpinner, apply_realtime_priority, declare_specs,
+                     finite_array, install_validator, run_node)
 
 SUMMARY = ('Modal vibration controller (off, pd, psmc_aac): sensor voltages in, actuator '
            'voltages out, one answer per sample.')
 
 
 def controller_specs():
-    return node_specs()[CONTROLLER_NODE]
-
-
-def _model_names():
-    from ..model import MODEL_PARAMS
-    return frozenset(MODEL_PARAMS) | {'sample_rate', 'qos_depth', 'realtime_priority'}
+    return node_table(CONTROLLER_NODE)
 
 
 class ControllerNode:
@@ -45,7 +41,7 @@ class ControllerNode:
 
         self.node = node = Node(CONTROLLER_NODE)
         self.specs = controller_specs()
-        p = declare_specs(node, self.specs, read_only=_model_names())
+        p = declare_specs(node, self.specs)
         self.model = BeamModel(p, source=CONTROLLER_NODE)
         self.controller = ModalController(self.model, p, 1.0 / p['sample_rate'])
         install_validator(node, self.specs, check=self.controller.validate_changes,

@@ -13,14 +13,15 @@ import sys
 import time
 
 from .. import topics
-from ..runconfig import DISTURBANCE_NODE, node_specs
-from .common import ArrayPublisher, FastSpinner, data_qos, declare_specs, install_validator, run_node
+from ..node_params import DISTURBANCE_NODE, node_table
+from ..qos import data_qos
+from .common import ArrayPublisher, FastSpinner, declare_specs, install_validator, run_node
 
 SUMMARY = 'Disturbance force h(t) (impulse, sine, none) for the beam, per /clock tick or on a timer.'
 
 
 def disturbance_specs():
-    return node_specs()[DISTURBANCE_NODE]
+    return node_table(DISTURBANCE_NODE)
 
 
 class DisturbanceNode:
@@ -31,7 +32,7 @@ class DisturbanceNode:
 
         self.node = node = Node(DISTURBANCE_NODE)
         self.specs = disturbance_specs()
-        self.p = declare_specs(node, self.specs, read_only={'trigger', 'publish_rate'})
+        self.p = declare_specs(node, self.specs)
         self._Disturbance = Disturbance
         self._force_names = set(DISTURBANCE_PARAMS)
         self.disturbance = Disturbance(self.p)
@@ -77,7 +78,6 @@ class DisturbanceNode:
     def _on_clock(self, msg):
         t = (msg.clock.sec * 1_000_000_000 + msg.clock.nanosec) * 1e-9
         self.pub.publish([self.disturbance.value(t)])
-
 
 
 def main(argv=None):

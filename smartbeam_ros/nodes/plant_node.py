@@ -30,10 +30,11 @@ from collections import deque
 import numpy as np
 
 from .. import topics
-from ..runconfig import PLANT_NODE, node_specs
+from ..node_params import PLANT_NODE, node_table
+from ..qos import data_qos, latched_qos
 from ..simulation import DiscretePlant, sample_time_ns
-from .common import (ArrayPublisher, DropCounter, FastSpinner, apply_realtime_priority, data_qos,
-                     declare_specs, finite_array, install_validator, latched_qos, run_node)
+from .common import (ArrayPublisher, DropCounter, FastSpinner, apply_realtime_priority, declare_specs,
+                     finite_array, install_validator, run_node)
 
 STATUS_TOPIC = '/beam/plant_status'
 RECORDER_STATUS_TOPIC = '/beam/recorder_status'
@@ -41,12 +42,8 @@ RECORDER_STATUS_TOPIC = '/beam/recorder_status'
 SUMMARY = ('Galerkin modal beam with piezo patches: publishes sensor voltages and the modal '
            'state, applies actuator voltages and the disturbance (lockstep or real time).')
 
-# Changing the model or the loop of a running plant has no sensible meaning.
-_RUNTIME_ADJUSTABLE = {'step_timeout', 'watchdog_timeout', 'progress_interval'}
-
-
 def plant_specs():
-    return node_specs()[PLANT_NODE]
+    return node_table(PLANT_NODE)
 
 
 class PlantNode:
@@ -59,7 +56,7 @@ class PlantNode:
 
         self.node = node = Node(PLANT_NODE)
         self.specs = plant_specs()
-        p = declare_specs(node, self.specs, read_only=set(self.specs) - _RUNTIME_ADJUSTABLE)
+        p = declare_specs(node, self.specs)
         self.p = p
         self.model = BeamModel(p, source=PLANT_NODE)
         self.rate = p['sample_rate']

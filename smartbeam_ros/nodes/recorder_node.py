@@ -17,9 +17,10 @@ import sys
 import time
 
 from .. import topics
+from ..node_params import RECORDER_NODE, node_table
 from ..params import ConfigError
-from ..runconfig import RECORDER_NODE, node_specs
-from .common import FastSpinner, steady_clock, data_qos, declare_specs, install_validator, latched_qos, run_node
+from ..qos import data_qos, latched_qos
+from .common import FastSpinner, declare_specs, install_validator, run_node, steady_clock
 from .plant_node import RECORDER_STATUS_TOPIC, STATUS_TOPIC
 
 SUMMARY = 'Records the beam topics into a rosbag2-compatible MCAP bag directory.'
@@ -31,7 +32,7 @@ _PER_SAMPLE = (topics.SENSOR, topics.MODAL_STATE, topics.ACTUATOR, topics.DISTUR
 
 
 def recorder_specs():
-    return node_specs()[RECORDER_NODE]
+    return node_table(RECORDER_NODE)
 
 
 class RecorderNode:
@@ -39,11 +40,11 @@ class RecorderNode:
         from rclpy.node import Node
         from std_msgs.msg import String
         from ..bag import BagWriter
-        from ..msgtypes import message_class
+        from ..msgs import message_class
 
         self.node = node = Node(RECORDER_NODE)
         self.specs = recorder_specs()
-        p = declare_specs(node, self.specs, read_only=set(self.specs))
+        p = declare_specs(node, self.specs)
         install_validator(node, self.specs)
         if not p['output']:
             p['output'] = time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')

@@ -8,61 +8,35 @@ use_sim_time subscriber sees the recorded time). With
 ``topics: [/beam/sensor_voltage]`` it drives a live controller_node from a
 recording.
 
-QoS: reliable, volatile, keep-last 1000 (ros2 bag play uses the recorded
-offer with depth 10; the deeper queue keeps a slow Python subscriber from
-losing samples at 1 kHz).
+QoS: ``qos.replay_qos`` (reliable, volatile, keep-last 1000).
 """
 from __future__ import annotations
 
 import sys
 import time
 
-from ..params import ConfigError, ParamSpec, spec_table
-from ..runconfig import REPLAY_NODE
+from ..node_params import ALL_TOPICS, REPLAY_NODE, node_table
+from ..params import ConfigError
+from ..qos import clock_qos, replay_qos
 from .common import declare_specs, install_validator, run_node
 
 SUMMARY = 'Plays a rosbag2 MCAP bag back onto its recorded topics at the recorded timing.'
 
-ALL_TOPICS = '*'
-
-REPLAY_PARAMS = spec_table([
-    ParamSpec('bag', '', 'string', 'Bag directory (or .mcap file) to play'),
-    ParamSpec('rate', 1.0, 'double', 'Playback speed factor (2.0 plays twice as fast)', '',
-              low=0.0, low_open=True, high=1000.0),
-    ParamSpec('loop', False, 'bool', 'Start again from the beginning when the bag ends'),
-    ParamSpec('topics', [ALL_TOPICS], 'string_array',
-              f'Topics to play ({ALL_TOPICS!r}: every recorded topic)', min_len=1),
-    ParamSpec('clock', False, 'bool', 'Publish /clock (rosgraph_msgs/Clock) with the bag time'),
-    ParamSpec('start_offset', 0.0, 'double', 'Skip this much of the bag at the start', 's', low=0.0),
-    ParamSpec('wait_for_subscribers', 0, 'int',
-              'Wait until every played topic has at least this many subscribers before starting',
-              low=0, high=100),
-    ParamSpec('wait_timeout', 30.0, 'double', 'How long to wait for those subscribers', 's',
-              low=0.0, low_open=True),
-])
-
-
 def replay_specs():
-    return REPLAY_PARAMS
-
-
-def replay_qos():
-    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                      reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+    return node_table(REPLAY_NODE)
 
 
 class ReplayNode:
     def __init__(self, argv):
         from rclpy.node import Node
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
         from rosgraph_msgs.msg import Clock
         from ..bag import BagError, BagReader
-        from ..msgtypes import message_class
+        from ..msgs import message_class
 
         self.node = node = Node(REPLAY_NODE)
-        self.p = p = declare_specs(node, REPLAY_PARAMS, read_only=set(REPLAY_PARAMS))
-        install_validator(node, REPLAY_PARAMS)
+        specs = replay_specs()
+        self.p = p = declare_specs(node, specs)
+        install_validator(node, specs)
         if not p['bag']:
             raise ConfigError(f"{REPLAY_NODE}: parameter bag = '' is invalid; allowed: a bag directory")
         try:
@@ -81,8 +55,7 @@ class ReplayNode:
                      for t in wanted}
         self.clock_pub = None
         if p['clock']:
-            self.clock_pub = node.create_publisher(
-                Clock, '/clock', QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT))
+            self.clock_pub = node.create_publisher(Clock, '/clock', clock_qos())
             self._clock = Clock()
         self.exit_code = 0
         self.published = 0

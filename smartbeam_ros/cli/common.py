@@ -1,24 +1,21 @@
-"""Arguments shared by the commands that define a run (simulate, run, bench, study)."""
+"""Arguments and output shared by the commands that define a run (simulate, run, study)."""
 from __future__ import annotations
 
-import json
-import os
-import shutil
 import sys
 
-from .params import ConfigError, parse_override
-from .runconfig import PLANT_NODE, RunConfig, build_run_config
-
-# Long enough to see the 1 s impulse end and PD bring the beam to rest.
-DEFAULT_DURATION = 3.0
+from ..formatting import number
+from ..params import ConfigError, parse_override
+from ..runconfig import RunConfig, build_run_config
 
 
 def add_run_arguments(p, with_mode: bool = False) -> None:
-    from .controllers import CONTROLLER_TYPES
-    from .disturbance import PRESETS
+    from ..controllers import CONTROLLER_TYPES
+    from ..experiment import DEFAULT_DURATION
+    from ..locations import preset_names
+    from ..runconfig import DISTURBANCE_PRESET_PREFIX
     p.add_argument('--controller', choices=CONTROLLER_TYPES, default=None,
                    help='control law (default: controller_type from the parameter files, else off)')
-    p.add_argument('--disturbance', choices=tuple(PRESETS), default=None,
+    p.add_argument('--disturbance', choices=tuple(preset_names(DISTURBANCE_PRESET_PREFIX)), default=None,
                    help='disturbance preset: impulse = 1 N for 1 s (abstract), impulse_10n = '
                         '10 N for 2 s (section 3.2), sine = 0.5 N at 20 Hz, none')
     p.add_argument('--duration', type=float, default=None, metavar='S',
@@ -37,6 +34,8 @@ def add_run_arguments(p, with_mode: bool = False) -> None:
 
 
 def config_from_args(args) -> RunConfig:
+    from ..experiment import DEFAULT_DURATION
+    from ..node_params import PLANT_NODE
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f'--duration {args.duration!r} is invalid; allowed: > 0 s')
     if args.rate is not None and not args.rate > 0:
@@ -52,39 +51,10 @@ def config_from_args(args) -> RunConfig:
     return cfg
 
 
-def prepare_output(path: str, overwrite: bool) -> str:
-    """Refuse to mix runs: an existing output needs --overwrite; check writability."""
-    path = os.path.abspath(path)
-    if os.path.lexists(path):
-        if not overwrite:
-            raise ConfigError(f'output {path} already exists; allowed: a new path, or --overwrite')
-        if os.path.isdir(path) and not os.path.islink(path):
-            shutil.rmtree(path)
-        else:
-            os.remove(path)
-    parent = os.path.dirname(path) or '.'
-    if not os.path.isdir(parent):
-        try:
-            os.makedirs(parent, exist_ok=True)
-        except OSError as exc:
-            raise ConfigError(f'output {path}: cannot create parent directory ({exc.strerror})') from None
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise ConfigError(f'output {path}: directory {parent} is not writable')
-    return path
-
-
-def stability_warning(cfg: RunConfig) -> str | None:
-    from .controllers import check_stability
-    plant = cfg.build_plant()
-    ctrl = cfg.build_controller()
-    return check_stability(plant, ctrl.model, cfg.controller_params, 1.0 / cfg.sample_rate)
-
-
 def check_stable(cfg: RunConfig, allow_unstable: bool, command: str) -> None:
-    """An unstable sampled loop is refused (exit 2) unless the user insists."""
-    warning = stability_warning(cfg)
-    if warning and not allow_unstable:
-        raise ConfigError(warning + '; pass --allow-unstable to run it anyway')
+    """An unstable sampled loop is refused (exit 2) unless the user insists (then a warning)."""
+    from ..experiment import check_stable as check
+    warning = check(cfg, allow_unstable)
     if warning:
         print(f'smartbeam {command}: warning: {warning}', file=sys.stderr)
 
@@ -93,22 +63,14 @@ def print_metrics(result: dict, out) -> None:
     """Human-readable metrics (JSON has the same numbers)."""
     m = result['metrics']
     print(f"controller {result['controller']}, disturbance {result['disturbance']}", file=out)
-
-    def fmt(v):
-        return '-' if v is None else f'{v:.4g}'
     n = len(m['q_peak'])
     print('mode  q_peak        q_rms         settling_s  steady_amp', file=out)
     for i in range(n):
         ss = m.get('steady_state_amplitude') or [None] * n
-        print(f'{i + 1:<5} {fmt(m["q_peak"][i]):<13} {fmt(m["q_rms"][i]):<13} '
-              f'{fmt(m["settling_time_s"][i]):<11} {fmt(ss[i])}', file=out)
+        print(f'{i + 1:<5} {number(m["q_peak"][i]):<13} {number(m["q_rms"][i]):<13} '
+              f'{number(m["settling_time_s"][i]):<11} {number(ss[i])}', file=out)
     print('act   v_peak_V      v_rms_V       limit_frac', file=out)
     for j in range(len(m['v_peak'])):
         lf = m.get('voltage_limit_fraction') or [0.0] * len(m['v_peak'])
-        print(f'{j + 1:<5} {fmt(m["v_peak"][j]):<13} {fmt(m["v_rms"][j]):<13} {fmt(lf[j])}', file=out)
-
-
-def dump_json(obj) -> str:
-    """JSON output of a command; a diverged (--allow-unstable) run reports None for inf."""
-    from .analysis import jsonable
-    return json.dumps(jsonable(obj), indent=2, sort_keys=False, allow_nan=False)
+        print(f'{j + 1:<5} {number(m["v_peak"][j]):<13} {number(m["v_rms"][j]):<13} {number(lf[j])}',
+              file=out)

@@ -7,7 +7,7 @@ PROG = 'smartbeam study'
 
 
 def register(subparsers):
-    from .study import DEFAULT_OUT, DEFAULT_STUDY
+    from ..study import DEFAULT_OUT, DEFAULT_STUDY
     p = subparsers.add_parser(
         'study', help='run a study (default: the paper\'s 3 controllers x 2 disturbances) and report',
         description='Run every run of a study through the ROS 2 graph (lockstep by default), one '
@@ -15,7 +15,7 @@ def register(subparsers):
                     'OUT), and write OUT/study.json and, last, OUT/report.md with the table, the '
                     'figures, the parameters and a verdict on the paper\'s two claims. The study '
                     'is complete if and only if report.md exists. Study files: '
-                    'config/study_<name>.yaml (schema in smartbeam_ros/study.py). Discovery stays '
+                    'config/study_<name>.yaml (schema in smartbeam_ros/study/spec.py). Discovery stays '
                     'on localhost unless ROS_AUTOMATIC_DISCOVERY_RANGE is set.')
     p.add_argument('--study', default=DEFAULT_STUDY, metavar='NAME|FILE',
                    help=f'study name (config/study_NAME.yaml) or study file (default {DEFAULT_STUDY})')
@@ -33,8 +33,8 @@ def register(subparsers):
 
 
 def run(args) -> int:
-    from .params import ConfigError
-    from .study import load_study, run_study
+    from ..params import ConfigError
+    from ..study import load_study, run_study
     if args.domain_id is not None and not 0 <= args.domain_id <= 232:
         raise ConfigError(f'--domain-id {args.domain_id} is invalid; allowed: 0..232')
     study = load_study(args.study)

@@ -1,8 +1,9 @@
 """`smartbeam analyze BAG [BAG ...] [--json] [--out DIR]`: metrics and figures from bags."""
 from __future__ import annotations
 
-import json
 import sys
+
+from ..formatting import dump_json
 
 PROG = 'smartbeam analyze'
 
@@ -28,13 +29,14 @@ def register(subparsers):
 
 def run(args) -> int:
     """Handler: 0 when every bag was usable, 2 otherwise; problems go to stderr, one line each."""
-    from .analysis import analyze_bags, markdown_table
+    from ..analysis import markdown_table
+    from ..recordings import analyze_bags
 
     result = analyze_bags(args.bags, out_dir=args.out, frf_x=args.frf_x)
     for problem in result.problems:
         print(f'{PROG}: {problem.line()}', file=sys.stderr)
     if args.json:
-        print(json.dumps(result.to_dict(), indent=2, allow_nan=False))
+        print(dump_json(result.to_dict()))
     else:
         if result.runs:
             sys.stdout.write(markdown_table(result.runs))
@@ -42,15 +44,3 @@ def run(args) -> int:
             print(f'wrote {path}')
     return result.exit_code
 
-
-def main(argv=None) -> int:
-    """Stand-alone entry (the `smartbeam` command dispatches here through register())."""
-    import argparse
-    parser = argparse.ArgumentParser(prog='smartbeam')
-    register(parser.add_subparsers(dest='command', required=True))
-    args = parser.parse_args(argv)
-    return args.handler(args)
-
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -1,7 +1,8 @@
 """The `smartbeam` command: model, simulate, analyze, run, bench, study, replay.
 
-Each subcommand lives in its own module with ``register(subparsers)``; this
-file only dispatches and turns expected failures into one-line errors with
+Each subcommand lives in its own module of this package with
+``register(subparsers)``; this file only dispatches and turns expected failures
+into one-line errors with
 exit code 2 (argparse errors included), never a traceback.
 """
 from __future__ import annotations
@@ -10,10 +11,10 @@ import argparse
 import importlib
 import sys
 
-from .params import ConfigError
+from ..params import ConfigError
 
-SUBCOMMAND_MODULES = ('cli_model', 'cli_simulate', 'cli_analyze', 'cli_run', 'bench',
-                      'cli_study', 'cli_replay')
+# One module per command, each with register(subparsers), in help order.
+SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay')
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -47,6 +48,3 @@ def main(argv=None) -> int:
         print(f'smartbeam {args.command}: interrupted', file=sys.stderr)
         return 130
 
-
-if __name__ == '__main__':
-    sys.exit(main())

@@ -26,7 +26,7 @@ def register(subparsers):
 
 
 def run(args) -> int:
-    from .nodes.replay_node import main as replay_main
+    from ..nodes.replay_node import main as replay_main
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     if args.domain_id is not None:
         os.environ['ROS_DOMAIN_ID'] = str(args.domain_id)

@@ -21,15 +21,14 @@ and what is allowed, exit code 2.
 from __future__ import annotations
 
 import difflib
-import json
-import math
 import os
 import sys
 
 import numpy as np
 
-from .model import MODEL_PARAMS, BeamModel
-from .params import ConfigError, load_param_file, parse_override
+from ..formatting import dump_json, number
+from ..model import MODEL_PARAMS, BeamModel
+from ..params import ConfigError, load_param_file, parse_override
 
 MODEL_NAMESPACES = tuple(sorted({name.split('.', 1)[0] for name in MODEL_PARAMS}))
 DEFAULT_NODE = 'plant_node'
@@ -68,11 +67,8 @@ def _check_known(name: str, source: str) -> None:
 
 
 def _other_known_names() -> set[str]:
-    from .runconfig import node_specs  # pulls in the controller tables: only when a file is given
-    names: set[str] = set()
-    for table in node_specs().values():
-        names |= set(table)
-    return names
+    from ..node_params import known_names  # pulls in the controller tables: only when a file is given
+    return known_names()
 
 
 def load_model_params(files, overrides, node: str = DEFAULT_NODE) -> dict:
@@ -140,10 +136,6 @@ def model_json(model: BeamModel) -> dict:
     return out
 
 
-def _g(x: float) -> str:
-    return f'{x:.6g}'
-
-
 def _matrix(title: str, rows, row_label: str, col_label: str, unit: str) -> list[str]:
     rows = np.atleast_2d(np.asarray(rows, dtype=float))
     lines = [f'{title} [{unit}] ({rows.shape[0]} x {rows.shape[1]}, rows: {row_label}, columns: {col_label})']
@@ -153,13 +145,17 @@ def _matrix(title: str, rows, row_label: str, col_label: str, unit: str) -> list
     return lines
 
 
+def number6(x: float) -> str:
+    return number(float(x), 6)
+
+
 def format_text(model: BeamModel) -> str:
     p = model.params
     norm = 'mass-normalised (m_i = 1)' if model.mass_normalized else 'un-normalised classical shapes'
     lines = [
-        f'beam: {model.bc}, L = {_g(model.length)} m, N = {model.n_modes} modes, {norm}',
-        f'  A = {_g(model.area)} m^2, I = {_g(model.inertia)} m^4, '
-        f'EI = {_g(model.EI)} N m^2, rho*A = {_g(model.rhoA)} kg/m',
+        f'beam: {model.bc}, L = {number6(model.length)} m, N = {model.n_modes} modes, {norm}',
+        f'  A = {number6(model.area)} m^2, I = {number6(model.inertia)} m^4, '
+        f'EI = {number6(model.EI)} N m^2, rho*A = {number6(model.rhoA)} kg/m',
         '',
         f'{"mode":>4} {"f [Hz]":>12} {"omega [rad/s]":>14} {"zeta":>10} '
         f'{"m":>12} {"c":>12} {"k":>12} {"b_f (load)":>12}',
@@ -171,10 +167,10 @@ def format_text(model: BeamModel) -> str:
     lines += [
         ('  units: m kg, c N s/m, k N/m (classical shapes)' if not model.mass_normalized else
          '  units: per unit modal mass (m = 1, c 1/s, k 1/s^2)')
-        + f'; b_f = modal force per unit h, load {p["load.distribution"]}, y0 = {_g(p["load.y0"])}',
+        + f'; b_f = modal force per unit h, load {p["load.distribution"]}, y0 = {number6(p["load.y0"])}',
         '',
-        f'piezo: bonding {p["piezo.bonding"]}, D = {_g(model.D_patch)} N m/V, psi = {_g(model.psi)}, '
-        f'C_p = {_g(model.C_p_patch * 1e9)} nF',
+        f'piezo: bonding {p["piezo.bonding"]}, D = {number6(model.D_patch)} N m/V, psi = {number6(model.psi)}, '
+        f'C_p = {number6(model.C_p_patch * 1e9)} nF',
         f'{"patch":>5} {"x1 [m]":>10} {"x2 [m]":>10} {"role":>9}',
     ]
     for j, pt in enumerate(model.patches):
@@ -189,18 +185,6 @@ def format_text(model: BeamModel) -> str:
     return '\n'.join(lines)
 
 
-def _json_safe(obj):
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    if isinstance(obj, dict):
-        return {k: _json_safe(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_json_safe(v) for v in obj]
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
-
-
 def run(args) -> int:
     try:
         model = build_model(args.params_files, args.overrides, args.node)
@@ -208,8 +192,7 @@ def run(args) -> int:
         msg = ' '.join(str(exc).splitlines())
         print(f'smartbeam model: error: {msg}', file=sys.stderr)
         return 2
-    text = json.dumps(_json_safe(model_json(model)), indent=2, allow_nan=False) if args.json \
-        else format_text(model)
+    text = dump_json(model_json(model)) if args.json else format_text(model)
     try:
         print(text)
         sys.stdout.flush()

@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import sys
 
-from .cli_common import (add_run_arguments, check_stable, config_from_args, dump_json,
-                         prepare_output, print_metrics)
+from ..formatting import dump_json
+from .common import add_run_arguments, check_stable, config_from_args, print_metrics
 
 
 def register(subparsers):
@@ -21,29 +21,16 @@ def register(subparsers):
     return p
 
 
-def simulate_config(cfg):
-    """Run a RunConfig in-process: (SimResult, metrics dict)."""
-    from .metrics import compute_metrics
-    from .simulation import simulate
-    dist = cfg.build_disturbance()
-    result = simulate(cfg.build_plant(), cfg.build_controller(), dist, cfg.sample_rate, cfg.duration)
-    metrics = compute_metrics(result.t, result.q, result.v_a, dist.describe(), cfg.voltage_limit())
-    return result, metrics
-
-
 def run(args) -> int:
+    from ..experiment import run_in_process
+    from ..outputs import prepare_output
     cfg = config_from_args(args)
     check_stable(cfg, args.allow_unstable, 'simulate')
     out = prepare_output(args.out, args.overwrite) if args.out else None
-    import warnings
-    with warnings.catch_warnings():
-        warnings.simplefilter('ignore', RuntimeWarning)  # overflow of a diverging run
-        result, metrics = simulate_config(cfg)
+    result = run_in_process(cfg, out, source='simulate')
     report = {'controller': cfg.controller, 'disturbance': cfg.disturbance,
-              'sample_rate': cfg.sample_rate, 'duration': cfg.duration, 'metrics': metrics}
+              'sample_rate': cfg.sample_rate, 'duration': cfg.duration, 'metrics': result.metrics}
     if out:
-        from .recording import write_simulation_bag
-        write_simulation_bag(result, out, cfg.to_dict('simulate'))
         report['bag'] = out
     if args.json:
         print(dump_json(report))

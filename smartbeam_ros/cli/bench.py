@@ -1,0 +1,30 @@
+"""`smartbeam bench`: throughput and real-time latency of the graph (smartbeam_ros.bench)."""
+from __future__ import annotations
+
+from ..formatting import dump_json
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        'bench', help='measure graph throughput and real-time latency',
+        description='Measure, in one run: the bare rclpy ping-pong between two processes (the '
+                    'transport baseline), lockstep throughput of the full graph with recording, '
+                    'and real-time mode at 1 kHz and 2 kHz.')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--lockstep-steps', type=int, default=20000, metavar='N')
+    p.add_argument('--realtime-seconds', type=float, default=20.0, metavar='S')
+    p.add_argument('--domain-id', type=int, default=None, metavar='N')
+    p.set_defaults(handler=_run)
+    return p
+
+
+def _run(args) -> int:
+    from ..bench import format_results, run_bench
+    from ..params import ConfigError
+    if args.lockstep_steps < 100:
+        raise ConfigError(f'--lockstep-steps {args.lockstep_steps} is invalid; allowed: >= 100')
+    if not args.realtime_seconds > 0:
+        raise ConfigError(f'--realtime-seconds {args.realtime_seconds!r} is invalid; allowed: > 0')
+    r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id)
+    print(dump_json(r) if args.json else format_results(r))
+    return 0

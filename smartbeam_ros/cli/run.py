@@ -1,0 +1,48 @@
+"""`smartbeam run`: one experiment through the ROS 2 graph (four node processes), recorded."""
+from __future__ import annotations
+
+import sys
+
+from ..formatting import dump_json, progress_printer
+from .common import add_run_arguments, check_stable, config_from_args, print_metrics
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        'run', help='run one experiment through the ROS 2 graph and record it',
+        description='Start plant_node, controller_node, disturbance_node and recorder_node as '
+                    'separate processes (their installed executables, as ros2 run would), run '
+                    'the experiment, stop every process, and leave a complete bag in --out. '
+                    'Discovery stays on localhost unless ROS_AUTOMATIC_DISCOVERY_RANGE is set.')
+    add_run_arguments(p, with_mode=True)
+    p.add_argument('--out', metavar='DIR', required=True, help='bag directory to create')
+    p.add_argument('--overwrite', action='store_true', help='replace an existing --out directory')
+    p.add_argument('--domain-id', type=int, default=None, metavar='N',
+                   help='ROS_DOMAIN_ID for the graph (default: the environment\'s)')
+    p.add_argument('--json', action='store_true', help='print one JSON object')
+    p.add_argument('--keep-logs', metavar='DIR', default=None,
+                   help='keep the node logs in DIR (default: removed after a good run)')
+    p.set_defaults(handler=run)
+    return p
+
+
+def run(args) -> int:
+    from ..experiment import run_through_graph
+    from ..outputs import prepare_output
+    cfg = config_from_args(args)
+    check_stable(cfg, args.allow_unstable, 'run')
+    out = prepare_output(args.out, args.overwrite)
+    show = None if args.json else progress_printer(f'{cfg.controller}/{cfg.disturbance}', sys.stderr)
+    result = run_through_graph(cfg, out, args.domain_id, show, args.keep_logs)
+    report = result.to_dict()
+    if args.json:
+        print(dump_json(report))
+    else:
+        if result.metrics:
+            print_metrics(report, sys.stdout)
+        print(f'bag: {out}')
+    for warning in result.warnings:
+        print(f'smartbeam run: warning: {warning}', file=sys.stderr)
+    for err in result.errors:
+        print(f'smartbeam run: error: {err}', file=sys.stderr)
+    return 0 if result.ok else 1

@@ -1,0 +1,260 @@
+"""The application layer: run one experiment, in-process or through the ROS 2 graph.
+
+An experiment is a :class:`runconfig.RunConfig` (every node's parameters,
+controller, disturbance, rate, duration, mode). This module is the one place
+that runs it:
+
+- :func:`run_in_process`: the in-process loop (``simulation.simulate``, the
+  oracle), optionally recorded as a bag with the graph's topics;
+- :func:`run_through_graph`: the four node processes (plant, controller,
+  disturbance, recorder) started as ``ros2 run`` would (``graph.Graph``),
+  supervised until the plant has finished and the recorder has closed its
+  bag, every process stopped afterwards, then the bag analysed.
+
+Both return an :class:`ExperimentResult`. The command line (``cli``), the
+study runner (``study``) and the benchmark call these functions; nothing
+else orchestrates runs.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Callable
+
+from .node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE
+from .params import ConfigError
+from .runconfig import RunConfig
+
+# Long enough to see the 1 s impulse end and PD bring the beam to rest.
+DEFAULT_DURATION = 3.0
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass
+class ExperimentResult:
+    """What one experiment produced and whether it is complete and right.
+
+    ``ok`` is True only when every node finished cleanly and the recording
+    (if any) was analysed; ``errors`` and ``warnings`` are one line each.
+    """
+
+    config: RunConfig
+    execution: str                     # 'in_process' or 'graph'
+    ok: bool = False
+    errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    bag: str | None = None
+    metrics: dict | None = None
+    truncated: bool = False
+    realtime: dict | None = None       # the plant's real-time statistics
+    plant_stats: dict | None = None    # the plant's final status line
+    steps: int = 0
+    wall_time_s: float = 0.0
+    logs: str | None = None            # where the node logs are (graph runs)
+    sim: object | None = field(default=None, repr=False)   # simulation.SimResult (in-process)
+
+    @property
+    def controller(self) -> str:
+        return self.config.controller
+
+    @property
+    def disturbance(self) -> str:
+        return self.config.disturbance
+
+    def to_dict(self) -> dict:
+        """The JSON report of a graph run (``smartbeam run --json``)."""
+        cfg = self.config
+        out = {'controller': cfg.controller, 'disturbance': cfg.disturbance, 'mode': cfg.mode,
+               'sample_rate': cfg.sample_rate, 'duration': cfg.duration, 'bag': self.bag,
+               'ok': self.ok, 'errors': list(self.errors), 'warnings': list(self.warnings),
+               'wall_time_s': self.wall_time_s}
+        if self.metrics is not None:
+            out['metrics'] = self.metrics
+            out['truncated'] = self.truncated
+        if self.realtime:
+            out['realtime'] = self.realtime
+        return out
+
+
+# ------------------------------------------------------------- checks
+def stability_warning(cfg: RunConfig) -> str | None:
+    """The reason the sampled loop of ``cfg`` is unstable, or None (controllers.check_stability
+    on the plant's model with the controller's own model and gains)."""
+    from .controllers import check_stability
+    ctrl = cfg.build_controller()
+    return check_stability(cfg.build_plant(), ctrl.model, cfg.controller_params, 1.0 / cfg.sample_rate)
+
+
+def check_stable(cfg: RunConfig, allow_unstable: bool) -> str | None:
+    """An unstable sampled loop is refused (ConfigError) unless allowed; returns the warning."""
+    warning = stability_warning(cfg)
+    if warning and not allow_unstable:
+        raise ConfigError(warning + '; pass --allow-unstable to run it anyway')
+    return warning
+
+
+# ------------------------------------------------------------- in-process
+def simulate_config(cfg: RunConfig):
+    """Run a RunConfig in-process: (SimResult, metrics dict)."""
+    from .metrics import compute_metrics
+    from .simulation import simulate
+    dist = cfg.build_disturbance()
+    result = simulate(cfg.build_plant(), cfg.build_controller(), dist, cfg.sample_rate, cfg.duration)
+    metrics = compute_metrics(result.t, result.q, result.v_a, dist.describe(), cfg.voltage_limit())
+    return result, metrics
+
+
+def run_in_process(cfg: RunConfig, out: str | None = None, source: str = 'simulate') -> ExperimentResult:
+    """The in-process loop; with ``out`` (a prepared path) the run is recorded as a bag."""
+    t0 = time.monotonic()
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', RuntimeWarning)  # overflow of a diverging run
+        sim, metrics = simulate_config(cfg)
+    result = ExperimentResult(config=cfg, execution='in_process', ok=True, metrics=metrics,
+                              steps=sim.n_samples, sim=sim)
+    if out:
+        from .recordings import write_simulation_bag
+        result.bag = write_simulation_bag(sim, out, cfg.to_dict(source))
+    result.wall_time_s = time.monotonic() - t0
+    return result
+
+
+# ------------------------------------------------------------- graph
+def _plant_line_reader(state: dict, n_steps: int, progress: Progress | None):
+    def on_plant_line(line: str):
+        if line.startswith('stats '):
+            try:
+                state['stats'] = json.loads(line[6:])
+            except ValueError:
+                pass
+        elif line.startswith('progress '):
+            try:
+                state['k'] = int(line.split()[1].split('/')[0])
+            except (IndexError, ValueError):
+                return
+            if progress:
+                progress(state['k'], n_steps)
+    return on_plant_line
+
+
+def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
+              timeout: float | None = None, progress: Progress | None = None,
+              extra_params: dict | None = None, keep_logs: str | None = None,
+              realtime_priority: int = 20) -> ExperimentResult:
+    """Run one experiment through the ROS graph and record it in ``out_dir`` (not analysed).
+
+    Raises ConfigError for set-up problems; node failures are reported in the
+    result (``ok`` False, ``errors`` one line per failing node).
+    """
+    from .graph import Graph, ros_env
+    if cfg.duration <= 0:
+        raise ConfigError(f'duration {cfg.duration!r} is invalid; allowed: > 0 s for a recorded run')
+    lockstep = cfg.mode == 'lockstep'
+    work = tempfile.mkdtemp(prefix='smartbeam_run_')
+    params_file = os.path.join(work, 'params.yaml')
+    run_config = cfg.to_dict('graph')
+    # Real time must never block on a slow or dead subscriber: bounded queues (1 s).
+    qos_depth = 0 if lockstep else max(int(cfg.sample_rate), 10)
+    # In real time the loop's two ends get SCHED_FIFO where the machine allows
+    # it, so the recorder and the rest of the machine cannot delay a command.
+    priority = 0 if lockstep else realtime_priority
+    extra = {
+        PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.2,
+                     'use_sim_time': False, 'qos_depth': qos_depth, 'realtime_priority': priority},
+        CONTROLLER_NODE: {'use_sim_time': lockstep, 'qos_depth': qos_depth,
+                          'realtime_priority': priority},
+        DISTURBANCE_NODE: {'use_sim_time': lockstep, 'trigger': 'clock' if lockstep else 'timer',
+                           'publish_rate': cfg.sample_rate, 'qos_depth': qos_depth},
+        RECORDER_NODE: {'use_sim_time': lockstep, 'output': os.path.abspath(out_dir),
+                        'run_config': json.dumps(run_config), 'qos_depth': qos_depth},
+    }
+    for node, values in (extra_params or {}).items():
+        extra.setdefault(node, {}).update(values)
+    cfg.write_node_params(params_file, extra)
+    if keep_logs:
+        os.makedirs(keep_logs, exist_ok=True)
+    graph = Graph(ros_env(domain_id), keep_logs or work)
+    n_steps = cfg.n_steps
+    state = {'k': 0}
+    args = ['--ros-args', '--params-file', params_file]
+    started = time.monotonic()
+    result = ExperimentResult(config=cfg, execution='graph', bag=out_dir)
+    if timeout is None:
+        timeout = 60.0 + (cfg.duration * (3.0 if not lockstep else 1.0)) + n_steps / 300.0
+    interrupted = False
+    finished = set()   # procs still running when a completed run was wound down
+    try:
+        recorder = graph.start('recorder_node', args, RECORDER_NODE)
+        graph.start('controller_node', args, CONTROLLER_NODE)
+        graph.start('disturbance_node', args, DISTURBANCE_NODE)
+        plant = graph.start('plant_node', args, PLANT_NODE,
+                            on_line=_plant_line_reader(state, n_steps, progress))
+        deadline = started + timeout
+        while plant.popen.poll() is None:
+            bad = [p for p in graph.failed() if p is not plant]
+            if bad or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        # The recorder drains and closes by itself after the plant's final status.
+        while recorder.popen.poll() is None and plant.popen.poll() is not None \
+                and time.monotonic() < deadline + 15.0:
+            if graph.failed():
+                break
+            time.sleep(0.05)
+        if time.monotonic() > deadline:
+            result.errors.append(f'run did not finish within {timeout:.0f} s')
+        elif plant.popen.poll() == 0 and recorder.popen.poll() == 0:
+            finished = {p.name for p in graph.procs if p.popen.poll() is None}
+    except KeyboardInterrupt:
+        interrupted = True
+        result.errors.append('interrupted')
+    finally:
+        graph.stop()
+    result.wall_time_s = time.monotonic() - started
+    result.steps = state['k']
+    result.plant_stats = state.get('stats')
+    if result.plant_stats and result.plant_stats.get('realtime'):
+        result.realtime = result.plant_stats['realtime']
+    for p in graph.procs:
+        code = p.popen.returncode
+        if code == 0:
+            continue
+        if p.name in finished:
+            # The plant completed and the recorder closed a complete bag before
+            # this node was asked to stop: a failure to shut down cleanly does
+            # not touch the run's data, but it is reported.
+            if code not in (-signal.SIGINT, 130):
+                result.warnings.append(f'{p.name} did not shut down cleanly after the run '
+                                       f'(exit {code}); the bag is complete')
+            continue
+        # Nodes we stopped with SIGINT exit 0 (or -SIGINT if they were not yet spinning).
+        if code not in (-signal.SIGINT, 130) or p.name in (PLANT_NODE, RECORDER_NODE):
+            result.errors.append(f'{p.name} exited with {code}: {p.tail(3)}')
+    result.ok = not result.errors and not interrupted
+    result.logs = keep_logs or work
+    if result.ok and not keep_logs:
+        shutil.rmtree(work, ignore_errors=True)
+    return result
+
+
+def run_through_graph(cfg: RunConfig, out: str, domain_id: int | None = None,
+                      progress: Progress | None = None, keep_logs: str | None = None) -> ExperimentResult:
+    """:func:`run_graph`, then the bag analysed with the code ``smartbeam analyze`` uses."""
+    result = run_graph(cfg, out, domain_id=domain_id, progress=progress, keep_logs=keep_logs)
+    try:
+        from .recordings import analyze_bags
+        analysis = analyze_bags([out])
+        if analysis.runs:
+            result.metrics = analysis.runs[0].metrics
+            result.truncated = analysis.runs[0].truncated
+    except Exception as exc:  # noqa: BLE001 - the bag may be missing when a node failed early
+        result.errors.append(f'analysis of {out} failed: {exc}')
+        result.ok = False
+    return result

@@ -1,0 +1,162 @@
+"""Every node's parameter table, declared once (no ROS import).
+
+Each parameter is a :class:`params.ParamSpec` (name, default, kind, range,
+description, read-only or adjustable at run time). The physics and control
+parameters are declared beside their code (``model.MODEL_PARAMS``,
+``controllers.CONTROLLER_PARAMS``, ``disturbance.DISTURBANCE_PARAMS``); this
+module declares the nodes' own loop parameters and composes each node's
+table, with its read-only rules. The nodes declare exactly these tables as
+ROS parameters (with descriptors), the command line validates with them,
+and the README's parameter reference is generated from them.
+"""
+from __future__ import annotations
+
+import dataclasses
+from functools import lru_cache
+
+from .params import ParamSpec, spec_table
+from .topics import RECORDED_TOPICS
+
+PLANT_NODE = 'plant_node'
+CONTROLLER_NODE = 'controller_node'
+DISTURBANCE_NODE = 'disturbance_node'
+RECORDER_NODE = 'recorder_node'
+REPLAY_NODE = 'replay_node'
+NODE_ORDER = (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE, RECORDER_NODE, REPLAY_NODE)
+
+MODES = ('lockstep', 'realtime')
+ALL_TOPICS = '*'
+
+# Shared by plant and controller: both must agree on the sample period.
+SAMPLE_RATE = ParamSpec('sample_rate', 1000.0, 'double', 'Sample rate of the loop', 'Hz',
+                        low=0.0, low_open=True, high=100000.0)
+
+# Every node's data-topic QoS: keep-all lets a slow subscriber (the recorder)
+# slow the lockstep loop down instead of losing samples; in real time nothing
+# may block, so a bounded keep-last queue is used there.
+QOS_DEPTH = ParamSpec('qos_depth', 0, 'int',
+                      'Data topics: 0 = reliable keep-all (lockstep: lossless back-pressure); '
+                      'N > 0 = reliable keep-last N (real time: publishing never blocks)',
+                      low=0, high=100000)
+
+# Real time on a loaded machine: the loop's two ends may run under SCHED_FIFO.
+REALTIME_PRIORITY = ParamSpec('realtime_priority', 0, 'int',
+                              'SCHED_FIFO priority for every thread of the node (0: normal '
+                              'scheduling; needs CAP_SYS_NICE, else a warning and normal scheduling)',
+                              low=0, high=98)
+
+PLANT_LOOP_PARAMS = spec_table([
+    ParamSpec('mode', 'lockstep', 'string',
+              'lockstep: the plant steps only when the controller and disturbance answered '
+              '(simulated time on /clock); realtime: wall-clock timer, zero-order hold',
+              choices=MODES),
+    ParamSpec('duration', 0.0, 'double', 'Run length; 0 runs until the node is stopped', 's', low=0.0),
+    ParamSpec('step_timeout', 5.0, 'double',
+              'Lockstep: how long to wait for a node to answer a step before failing the run', 's',
+              low=0.0, low_open=True),
+    ParamSpec('start_timeout', 30.0, 'double',
+              'How long to wait for the controller, disturbance and recorder to connect', 's',
+              low=0.0, low_open=True),
+    ParamSpec('watchdog_timeout', 0.02, 'double',
+              'Real-time: actuation is set to zero when no command arrived for this long', 's',
+              low=0.0, low_open=True),
+    ParamSpec('wait_for_recorder', False, 'bool',
+              'Start only after recorder_node reports that every recorded topic is connected'),
+    ParamSpec('start_settle', 0.5, 'double',
+              'After the graph is connected, wait this long before sample 0 so that the other '
+              "nodes' publishers also finish matching the recorder (DDS matches each side "
+              'separately)', 's', low=0.0, high=60.0),
+    ParamSpec('progress_interval', 0.0, 'double',
+              'Print "progress k/K" to stdout this often (0: never)', 's', low=0.0),
+])
+# Changing the model or the loop of a running plant has no sensible meaning.
+PLANT_ADJUSTABLE = frozenset({'step_timeout', 'watchdog_timeout', 'progress_interval'})
+
+# The disturbance node's own loop (the force itself is disturbance.DISTURBANCE_PARAMS).
+DISTURBANCE_LOOP_PARAMS = spec_table([
+    ParamSpec('trigger', 'clock', 'string',
+              'clock: one value per /clock tick (lockstep); timer: own wall-clock timer (real time)',
+              choices=('clock', 'timer')),
+    ParamSpec('publish_rate', 1000.0, 'double', 'Timer rate when trigger is timer', 'Hz',
+              low=0.0, low_open=True, high=100000.0),
+])
+
+RECORDER_PARAMS = spec_table([
+    ParamSpec('output', '', 'string',
+              'Bag directory to create (must not exist); empty: rosbag2_YYYY_MM_DD-HH_MM_SS in the '
+              'working directory, as ros2 bag record names it'),
+    ParamSpec('topics', list(RECORDED_TOPICS), 'string_array', 'Topics to record'),
+    ParamSpec('chunk_size', 262144, 'int',
+              'MCAP chunk size: a crash loses at most the last, unfinished chunk', 'bytes',
+              low=1024, high=64 * 1024 * 1024),
+    ParamSpec('chunk_duration', 1.0, 'double',
+              'Close a chunk at least this often, so a crash loses at most this much data', 's',
+              low=0.0, low_open=True),
+    ParamSpec('run_config', '', 'string',
+              'JSON description of the run, stored in the bag (smartbeam run fills it in)'),
+])
+
+REPLAY_PARAMS = spec_table([
+    ParamSpec('bag', '', 'string', 'Bag directory (or .mcap file) to play'),
+    ParamSpec('rate', 1.0, 'double', 'Playback speed factor (2.0 plays twice as fast)', '',
+              low=0.0, low_open=True, high=1000.0),
+    ParamSpec('loop', False, 'bool', 'Start again from the beginning when the bag ends'),
+    ParamSpec('topics', [ALL_TOPICS], 'string_array',
+              f'Topics to play ({ALL_TOPICS!r}: every recorded topic)', min_len=1),
+    ParamSpec('clock', False, 'bool', 'Publish /clock (rosgraph_msgs/Clock) with the bag time'),
+    ParamSpec('start_offset', 0.0, 'double', 'Skip this much of the bag at the start', 's', low=0.0),
+    ParamSpec('wait_for_subscribers', 0, 'int',
+              'Wait until every played topic has at least this many subscribers before starting',
+              low=0, high=100),
+    ParamSpec('wait_timeout', 30.0, 'double', 'How long to wait for those subscribers', 's',
+              low=0.0, low_open=True),
+])
+
+
+def _read_only(table: dict[str, ParamSpec], adjustable=frozenset()) -> dict[str, ParamSpec]:
+    """The table with every parameter outside ``adjustable`` marked read-only."""
+    return {name: spec if name in adjustable else dataclasses.replace(spec, read_only=True)
+            for name, spec in table.items()}
+
+
+@lru_cache(maxsize=None)
+def _tables() -> dict[str, dict[str, ParamSpec]]:
+    # Imported here so that `smartbeam model` does not pay for the controller stack.
+    from .controllers import CONTROLLER_PARAMS
+    from .disturbance import DISTURBANCE_PARAMS
+    from .model import MODEL_PARAMS
+    node_common = {'sample_rate': SAMPLE_RATE, 'qos_depth': QOS_DEPTH,
+                   'realtime_priority': REALTIME_PRIORITY}
+    return {
+        PLANT_NODE: _read_only({**MODEL_PARAMS, **node_common, **PLANT_LOOP_PARAMS}, PLANT_ADJUSTABLE),
+        # The control law and its gains can be switched on a running controller; its model cannot.
+        CONTROLLER_NODE: {**_read_only({**MODEL_PARAMS, **node_common}), **CONTROLLER_PARAMS},
+        # The force can be changed while running; the node's loop cannot.
+        DISTURBANCE_NODE: {**DISTURBANCE_PARAMS,
+                           **_read_only({'qos_depth': QOS_DEPTH, **DISTURBANCE_LOOP_PARAMS})},
+        RECORDER_NODE: _read_only({'qos_depth': QOS_DEPTH, **RECORDER_PARAMS}),
+        REPLAY_NODE: _read_only(REPLAY_PARAMS),
+    }
+
+
+def node_table(node: str) -> dict[str, ParamSpec]:
+    """The parameter table node ``node`` declares."""
+    return dict(_tables()[node])
+
+
+def run_nodes() -> dict[str, dict[str, ParamSpec]]:
+    """The tables of the four nodes of a run (plant, controller, disturbance, recorder)."""
+    return {n: node_table(n) for n in (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE, RECORDER_NODE)}
+
+
+def all_nodes() -> dict[str, dict[str, ParamSpec]]:
+    """Every node's table, replay_node included, in NODE_ORDER."""
+    return {n: node_table(n) for n in NODE_ORDER}
+
+
+def known_names() -> set[str]:
+    """Every parameter name some node of a run declares."""
+    names: set[str] = set()
+    for table in run_nodes().values():
+        names |= set(table)
+    return names

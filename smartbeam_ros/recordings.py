@@ -1,0 +1,165 @@
+"""Runs and bags: an in-process run written as a bag, and bags read back as runs.
+
+The bridge between the numerical core (``simulation.SimResult``,
+``analysis.Run``) and the ``bag`` package; it sits above both.
+
+Writing (:func:`write_simulation_bag`): the bag has what recorder_node records
+from the ROS graph: the same topics, types, labelled layouts (topics.layout)
+and offered QoS (the graph's data QoS), so `smartbeam analyze`, Foxglove and
+rosbags treat both alike. Time is simulated time: message k of every
+per-sample topic has log_time = publish_time = simulation.sample_time_ns(k,
+rate). Within a sample the order follows the loop (docs/architecture.md):
+plant outputs (modal state, sensor), the disturbance, then the controller's
+actuator command and diagnostics. The run configuration (RunConfig.to_dict)
+is stored in the bag; ``mode`` (``simulation``), ``sample_rate`` and the
+package version are filled in when the caller left them out, because analysis
+needs them for the time base.
+
+Reading (:func:`load_run`, :func:`analyze_bags`): each bag through
+``bag.BagReader``; the arrays and the stored run configuration go to
+``analysis.run_from_arrays``. Problems are one line each and name the bag;
+analysis of the other bags always goes on.
+"""
+from __future__ import annotations
+
+from typing import Iterable
+
+import numpy as np
+
+from . import __version__, topics
+from .analysis import Analysis, Problem, Unusable, one_line, run_from_arrays, write_outputs
+from .bag import BagError, BagReader, BagWriter
+from .simulation import sample_time_ns
+
+# Order of the topics within one sample (causal order of the loop).
+_SAMPLE_ORDER = (topics.MODAL_STATE, topics.SENSOR, topics.DISTURBANCE, topics.ACTUATOR,
+                 topics.DIAGNOSTICS)
+
+
+# ------------------------------------------------------------- writing
+def _rows(result) -> dict[str, np.ndarray]:
+    """Per-topic (K, width) arrays in each topic's layout order."""
+    K = len(result.t)
+    q = np.asarray(result.q, dtype=float).reshape(K, -1)
+    qdot = np.asarray(result.qdot, dtype=float).reshape(K, -1)
+    rows = {
+        topics.MODAL_STATE: np.hstack([q, qdot]),
+        topics.SENSOR: np.asarray(result.v_s, dtype=float).reshape(K, -1),
+        topics.DISTURBANCE: np.asarray(result.h, dtype=float).reshape(K, 1),
+        topics.ACTUATOR: np.asarray(result.v_a, dtype=float).reshape(K, -1),
+    }
+    diag = getattr(result, 'diagnostics', None) or {}
+    if diag:
+        missing = [r for r in topics.DIAGNOSTIC_ROWS if r not in diag]
+        if missing:
+            raise ValueError(f'simulation result diagnostics lack {", ".join(missing)}')
+        # Row-major (row, mode), as the layout's outer dimension is the row.
+        rows[topics.DIAGNOSTICS] = np.hstack(
+            [np.asarray(diag[r], dtype=float).reshape(K, -1) for r in topics.DIAGNOSTIC_ROWS])
+    return rows
+
+
+def write_simulation_bag(result, out_dir: str, run_config: dict, overwrite: bool = False,
+                         **writer_options) -> str:
+    """Record ``result`` as a bag directory ``out_dir``; returns its absolute path.
+
+    ``writer_options`` go to BagWriter (chunk_size, chunk_duration, ...). An
+    error while writing leaves a truncated bag (no metadata.yaml), never a
+    complete-looking one.
+    """
+    from rclpy.serialization import serialize_message
+    from .msgs import make_array
+    from .qos import data_qos  # the offer the graph's publishers make
+
+    K = len(result.t)
+    rate = float(result.rate)
+    n_modes = np.asarray(result.q).reshape(K, -1).shape[1]
+    n_sensors = np.asarray(result.v_s).reshape(K, -1).shape[1]
+    n_actuators = np.asarray(result.v_a).reshape(K, -1).shape[1]
+    rows = _rows(result)
+    config = dict(run_config or {})
+    config.setdefault('mode', 'simulation')
+    config.setdefault('sample_rate', rate)
+    config.setdefault('version', __version__)
+
+    # One message per topic, built once with its layout; only .data changes.
+    templates = {}
+    for name in _SAMPLE_ORDER:
+        if name in rows:
+            # Diagnostics are in the controller's modes, which may be fewer
+            # than the plant's (spillover studies).
+            modes = rows[name].shape[1] // len(topics.DIAGNOSTIC_ROWS) if name == topics.DIAGNOSTICS \
+                else n_modes
+            dims = topics.layout(name, modes, n_sensors, n_actuators)
+            if dims[0][2] != rows[name].shape[1]:
+                raise ValueError(f'{name}: {rows[name].shape[1]} values per sample do not fit '
+                                 f'its layout {dims!r}')
+            templates[name] = make_array(rows[name][0] if K else [0.0] * dims[0][2], dims)
+
+    qos = data_qos()
+    with BagWriter(out_dir, metadata=config, overwrite=overwrite, **writer_options) as writer:
+        for name in templates:
+            writer.add_topic(name, topics.TOPIC_TYPES[name], qos=qos)
+        for k in range(K):
+            stamp = sample_time_ns(k, rate)
+            for name, msg in templates.items():
+                msg.data = rows[name][k]
+                writer.write(name, serialize_message(msg), stamp, stamp)
+    return writer.path
+
+
+# ------------------------------------------------------------- reading
+def load_run(path: str, problems: list[Problem]):
+    """Read one bag into an analysis.Run; raises analysis.Unusable or BagError; appends warnings."""
+    reader = BagReader(path)
+    for w in reader.warnings:
+        problems.append(Problem(path, w, False))
+    have = ', '.join(sorted(reader.topics)) or 'none'
+    if not any(reader.message_counts.values()):
+        cut = '; truncated before the first chunk' if reader.truncated else ''
+        raise Unusable(f'{path}: empty bag (no messages{cut})')
+    for topic in (topics.MODAL_STATE, topics.ACTUATOR):
+        if topic not in reader.topics:
+            raise Unusable(f'{path}: no {topic} topic, so not a smartbeam run (topics: {have})')
+        if not reader.message_counts.get(topic):
+            raise Unusable(f'{path}: no messages on {topic}')
+    cfg = reader.metadata
+    if not cfg:
+        problems.append(Problem(path, f'{path}: no run configuration stored; controller and '
+                                      'disturbance unknown, time from log time', False))
+    wanted = [topics.MODAL_STATE, topics.ACTUATOR]
+    if (reader.topics.get(topics.DISTURBANCE) == reader.topics[topics.MODAL_STATE]
+            and not isinstance(cfg.get('disturbance_info'), dict)):  # only to infer its extent
+        wanted.append(topics.DISTURBANCE)
+    arrays = reader.arrays_many(wanted)  # one pass over the file
+    return run_from_arrays(path, cfg, arrays, reader.dims(topics.MODAL_STATE), reader.truncated,
+                           problems)
+
+
+def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
+                 frf_x: float | None = None) -> Analysis:
+    """Analyse every bag; with ``out_dir`` write metrics.md, metrics.json and the figures.
+
+    ``frf_x`` is the position (m) of the frequency response, default 0.3 L.
+    Never raises for bad bags: they become Problems (see Analysis.fatal).
+    """
+    result = Analysis()
+    for path in paths:
+        path = str(path)
+        try:
+            result.runs.append(load_run(path, result.problems))
+        except (BagError, Unusable) as exc:
+            result.problems.append(Problem(path, one_line(exc), True))
+        except Exception as exc:  # noqa: BLE001 - one bad bag must not stop the others
+            result.problems.append(Problem(path, f'{path}: cannot be analysed '
+                                                 f'({exc.__class__.__name__}: {one_line(exc)})', True))
+    if out_dir is not None:
+        try:
+            write_outputs(result, out_dir, frf_x)
+        except OSError as exc:
+            result.problems.append(Problem(out_dir, f'{out_dir}: cannot write the analysis '
+                                                    f'({exc.strerror or exc})', True))
+        except Exception as exc:  # noqa: BLE001 - the table on stdout is still worth having
+            result.problems.append(Problem(out_dir, f'{out_dir}: cannot write the analysis '
+                                                    f'({exc.__class__.__name__}: {one_line(exc)})', True))
+    return result

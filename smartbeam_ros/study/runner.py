@@ -1,0 +1,138 @@
+"""Running a study: every run through the application layer, then analysis, study.json, report.md.
+
+Every run goes through the ROS 2 graph (``experiment.run_through_graph``:
+four node processes, lockstep by default) or, with ``in_process``, through
+``experiment.run_in_process`` (the same loop semantics, no ROS processes),
+recorded as one bag per run under ``OUT/<name>``. Then
+``recordings.analyze_bags(bags, out_dir=OUT)`` writes metrics.md,
+metrics.json and the figures into OUT, and the study writes
+``OUT/study.json`` (every number) and, last, ``OUT/report.md``, each through a
+temporary file and a rename. **The study is complete if and only if
+report.md exists**: a failing run stops the study, leaves no report.md (and
+no study.json) and writes ``OUT/FAILED`` naming the run and the node errors.
+``OUT/.smartbeam-study`` marks the directory as a study output; ``--overwrite``
+replaces only such a directory (or an empty one), never another directory.
+"""
+from __future__ import annotations
+
+import datetime
+import os
+import sys
+import time
+
+from ..formatting import dump_json, progress_printer
+from ..outputs import atomic_write, prepare_marked_output
+from ..params import ConfigError
+from . import findings, report, verdicts
+from .spec import FAILED, REPORT, STUDY_JSON, Study, build_configs
+
+
+def prepare_study_output(out: str, overwrite: bool) -> str:
+    """Create OUT (refusing an existing one without --overwrite, and any non-study one)."""
+    return prepare_marked_output(out, overwrite, what='smartbeam study',
+                                 note='smartbeam study output; complete when report.md exists\n')
+
+
+def _run_in_process(cfg, bag: str):
+    from ..experiment import run_in_process
+    return run_in_process(cfg, bag, source='study (in-process)')
+
+
+def _run_through_graph(cfg, bag: str, domain_id, progress):
+    from ..experiment import run_through_graph
+    return run_through_graph(cfg, bag, domain_id, progress)
+
+
+def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | None = None,
+              in_process: bool = False, stream=None, out_stream=None) -> dict:
+    """Run every run, analyse, write study.json and report.md. Returns the summary dict.
+
+    Raises ConfigError for bad input (before anything is written). A failing
+    run stops the study: the returned dict has ``ok`` False and ``errors``.
+    """
+    stream = stream or sys.stderr
+    cfgs = build_configs(study)
+    out = prepare_study_output(out, overwrite)
+    n = len(study.runs)
+    how = 'in-process simulation' if in_process else f'ROS 2 graph ({cfgs[0].mode})'
+    print(f'study {study.name}: {n} runs, {how}, output {out}', file=stream, flush=True)
+    started = time.monotonic()
+    t_start = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
+    records = []
+    for i, (spec, cfg) in enumerate(zip(study.runs, cfgs), 1):
+        bag = os.path.join(out, spec.name)
+        label = f'[{i}/{n}] {spec.name}'
+        print(f'{label}: controller {cfg.controller}, disturbance {cfg.disturbance}, '
+              f'{cfg.duration:g} s at {cfg.sample_rate:g} Hz ({cfg.n_steps} steps)', file=stream, flush=True)
+        try:
+            if in_process:
+                result = _run_in_process(cfg, bag)
+            else:
+                result = _run_through_graph(cfg, bag, domain_id, progress_printer(label, stream))
+        except ConfigError as exc:
+            return _fail(out, study, i, spec, [str(exc)])
+        except Exception as exc:  # noqa: BLE001 - report which run failed, never half a study
+            return _fail(out, study, i, spec, [f'{exc.__class__.__name__}: {exc}'.splitlines()[0]])
+        if not result.ok or not result.metrics:
+            return _fail(out, study, i, spec,
+                         result.errors or ['no metrics (the bag could not be analysed)'])
+        for warning in result.warnings:
+            print(f'{label}: warning: {warning}', file=stream, flush=True)
+        print(f'{label}: done in {result.wall_time_s:.1f} s (q_rms '
+              + ', '.join(f'{v:.3g}' for v in result.metrics['q_rms']) + ')', file=stream, flush=True)
+        records.append({'spec': spec, 'cfg': cfg, 'bag': bag, 'wall_time_s': result.wall_time_s})
+
+    print(f'analysis: metrics table and figures into {out}', file=stream, flush=True)
+    from ..recordings import analyze_bags
+    analysis = analyze_bags([r['bag'] for r in records], out_dir=out)
+    fatal = [p.message for p in analysis.problems if p.fatal]
+    if fatal or len(analysis.runs) != len(records):
+        return _fail(out, study, None, None, fatal or ['analysis lost a run'])
+    by_bag = {os.path.abspath(r.bag): r for r in analysis.runs}
+    rows = []
+    for rec in records:
+        arun = by_bag.get(os.path.abspath(rec['bag']))
+        if arun is None:
+            return _fail(out, study, None, None, [f'analysis has no result for {rec["bag"]}'])
+        rows.append(findings.run_row(rec, arun, out))
+    summary = {
+        'study': study.to_dict(),
+        'execution': 'in_process' if in_process else 'graph',
+        'out': out,
+        'started_utc': t_start,
+        'wall_time_s': None,
+        'thresholds': verdicts.thresholds(),
+        'runs': [findings.public(r) for r in rows],
+        'verdict': verdicts.evaluate_claims(rows),
+        'mismatch': findings.model_mismatch(rows),
+        'spillover': findings.spillover(rows),
+        'figures': [os.path.relpath(p, out) for p in analysis.outputs if p.endswith('.png')],
+        'analysis_outputs': [os.path.relpath(p, out) for p in analysis.outputs],
+        'analysis_warnings': [p.message for p in analysis.problems if not p.fatal],
+        'ok': True,
+        'errors': [],
+    }
+    report.explain(summary, rows)
+    summary['wall_time_s'] = time.monotonic() - started
+    text = report.render_report(summary, rows)
+    atomic_write(os.path.join(out, STUDY_JSON), dump_json(summary) + '\n')
+    atomic_write(os.path.join(out, REPORT), text)
+    print(f'report: {os.path.join(out, REPORT)} ({summary["wall_time_s"]:.0f} s in total)',
+          file=out_stream or sys.stdout, flush=True)
+    return summary
+
+
+def _fail(out, study, i, spec, errors) -> dict:
+    where = f'run {i}/{len(study.runs)} {spec.name}' if spec is not None else 'analysis'
+    lines = [f'study {study.name}: {where} failed'] + [f'  {e}' for e in errors]
+    try:
+        atomic_write(os.path.join(out, FAILED), '\n'.join(lines) + '\n')
+    except OSError:
+        pass
+    for name in (REPORT, STUDY_JSON):
+        try:
+            os.remove(os.path.join(out, name))
+        except OSError:
+            pass
+    return {'ok': False, 'failed': where, 'errors': [f'{where} failed: {e}' for e in errors],
+            'out': out}

@@ -1,0 +1,222 @@
+"""Study files: the schema, where studies and presets are found, and one RunConfig per run.
+
+A study is a YAML file (shipped ones: ``config/study_<name>.yaml``, so
+``--study paper`` is ``config/study_paper.yaml``). Schema::
+
+    study:
+      name: paper                      # optional, default: the file name without study_
+      title: ...                       # optional, the report's heading
+      description: ...                 # optional, one paragraph in the report
+      params_files: [beam.yaml, plant.yaml]   # ROS 2 parameter files for every run, in order
+      mode: lockstep                   # optional (lockstep | realtime), default from the files
+      rate: 1000.0                     # optional, Hz, default from the files
+      duration: 3.0                    # optional, s, default for every run (3.0)
+      runs:                            # one bag each, run in this order
+        - controller: pd               # preset: controller_<name>.yaml
+          disturbance: impulse         # preset: disturbance_<name>.yaml
+          duration: 3.0                # optional, s
+          params_files: [extra.yaml]   # optional, after the presets
+          name: pd_impulse             # optional, default <controller>_<disturbance>; the bag is OUT/<name>
+
+Unknown keys are errors (a typo must not silently change a study). Relative
+file names are looked up next to the study file first, then in the package's
+config directory (``locations.config_dir``). Each run's parameter files are, in
+order (later files win, as repeated ``--params-file``): the study's
+``params_files``, ``controller_<c>.yaml``, ``disturbance_<d>.yaml``, the run's
+``params_files``; ``rate``, ``mode`` and ``duration`` then apply to every node
+that has them (like the command line's options). Preset names are the files
+that exist: an unknown one is a one-line error listing the allowed names.
+"""
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass
+from typing import Sequence
+
+from ..locations import config_dir, preset_names
+from ..outputs import MARKER
+from ..params import ConfigError, read_yaml
+from ..runconfig import CONTROLLER_PRESET_PREFIX, DISTURBANCE_PRESET_PREFIX
+
+STUDY_PREFIX = 'study_'
+DEFAULT_STUDY = 'paper'
+DEFAULT_OUT = os.path.join('bags', 'study')
+DEFAULT_RUN_DURATION = 3.0
+# The study's own files in its output directory (a run may not take these names).
+REPORT = 'report.md'
+STUDY_JSON = 'study.json'
+FAILED = 'FAILED'
+
+_STUDY_KEYS = ('name', 'title', 'description', 'params_files', 'mode', 'rate', 'duration', 'runs')
+_RUN_KEYS = ('controller', 'disturbance', 'duration', 'params_files', 'name')
+_NAME_RE = re.compile(r'^[A-Za-z0-9_.-]+$')
+
+
+def available_studies() -> list[str]:
+    return preset_names(STUDY_PREFIX)
+
+
+def available_presets(kind: str, extra_dirs: Sequence[str] = ()) -> list[str]:
+    """Preset names of ``kind`` ('controller' or 'disturbance')."""
+    prefix = CONTROLLER_PRESET_PREFIX if kind == 'controller' else DISTURBANCE_PRESET_PREFIX
+    return preset_names(prefix, extra_dirs)
+
+
+def find_study(name_or_path: str) -> str:
+    """A study file from a name (config/study_<name>.yaml) or a path."""
+    text = str(name_or_path)
+    looks_like_path = os.sep in text or text.endswith(('.yaml', '.yml'))
+    if os.path.isfile(text):
+        return os.path.abspath(text)
+    if looks_like_path:
+        raise ConfigError(f'study file {text} not found; allowed: a study name ('
+                          + ', '.join(available_studies()) + ') or an existing study file')
+    path = os.path.join(config_dir(), f'{STUDY_PREFIX}{text}.yaml')
+    if os.path.isfile(path):
+        return path
+    raise ConfigError(f'study {text!r} is unknown; allowed: one of ' + ', '.join(available_studies())
+                      + ', or a study file path')
+
+
+def _find_file(name: str, dirs: Sequence[str], what: str) -> str:
+    if os.path.isabs(name):
+        if os.path.isfile(name):
+            return name
+        raise ConfigError(f'{what}: parameter file {name} not found')
+    for d in dirs:
+        p = os.path.join(d, name)
+        if os.path.isfile(p):
+            return os.path.abspath(p)
+    raise ConfigError(f'{what}: parameter file {name} not found (looked in {", ".join(dirs)})')
+
+
+
+@dataclass
+class RunSpec:
+    name: str
+    controller: str          # preset name
+    disturbance: str         # preset name
+    duration: float
+    param_files: list[str]   # every file of the run, in order (absolute)
+
+
+@dataclass
+class Study:
+    name: str
+    path: str
+    title: str
+    description: str
+    params_files: list[str]
+    mode: str | None
+    rate: float | None
+    duration: float
+    runs: list[RunSpec]
+
+    def to_dict(self) -> dict:
+        return {'name': self.name, 'path': self.path, 'title': self.title,
+                'description': self.description, 'params_files': list(self.params_files),
+                'mode': self.mode, 'rate': self.rate, 'duration': self.duration,
+                'runs': [{'name': r.name, 'controller': r.controller, 'disturbance': r.disturbance,
+                          'duration': r.duration, 'param_files': list(r.param_files)}
+                         for r in self.runs]}
+
+
+def _positive(value, what: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or value <= 0:
+        raise ConfigError(f'{what} = {value!r} is invalid; allowed: a number > 0')
+    return float(value)
+
+
+def _file_list(value, what: str) -> list[str]:
+    if value is None:
+        return []
+    if isinstance(value, str):
+        value = [value]
+    if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+        raise ConfigError(f'{what} = {value!r} is invalid; allowed: a list of file names')
+    return list(value)
+
+
+def _unknown(d: dict, allowed: Sequence[str], what: str) -> None:
+    extra = sorted(set(d) - set(allowed))
+    if extra:
+        raise ConfigError(f'{what}: unknown key {extra[0]!r}; allowed: ' + ', '.join(allowed))
+
+
+def load_study(name_or_path: str) -> Study:
+    """Parse and check a study file (presets and files must exist); raises ConfigError."""
+    from ..node_params import MODES
+    path = find_study(name_or_path)
+    where = f'study file {path}'
+    doc = read_yaml(path, where)
+    if not isinstance(doc, dict) or not isinstance(doc.get('study'), dict):
+        raise ConfigError(f'{where}: expected a mapping with a "study" key (see smartbeam_ros/study/spec.py)')
+    _unknown(doc, ('study',), where)
+    s = doc['study']
+    _unknown(s, _STUDY_KEYS, where)
+    base = os.path.basename(path)
+    stem = base[:-5] if base.endswith('.yaml') else os.path.splitext(base)[0]
+    name = str(s.get('name') or (stem[len(STUDY_PREFIX):] if stem.startswith(STUDY_PREFIX) else stem))
+    dirs = [os.path.dirname(path), config_dir()]
+    dirs = list(dict.fromkeys(dirs))
+    common = [_find_file(n, dirs, where) for n in _file_list(s.get('params_files'), f'{where}: params_files')]
+    mode = s.get('mode')
+    if mode is not None and mode not in MODES:
+        raise ConfigError(f'{where}: mode {mode!r} is invalid; allowed: one of ' + ', '.join(MODES))
+    rate = _positive(s['rate'], f'{where}: rate') if s.get('rate') is not None else None
+    duration = _positive(s.get('duration', DEFAULT_RUN_DURATION), f'{where}: duration')
+    runs_raw = s.get('runs')
+    if not isinstance(runs_raw, list) or not runs_raw:
+        raise ConfigError(f'{where}: runs is missing or empty; allowed: a list of '
+                          '{controller, disturbance, ...}')
+    controllers = available_presets('controller', dirs[:1])
+    disturbances = available_presets('disturbance', dirs[:1])
+    runs: list[RunSpec] = []
+    seen: set[str] = set()
+    for i, r in enumerate(runs_raw, 1):
+        rw = f'{where}: run {i}'
+        if not isinstance(r, dict):
+            raise ConfigError(f'{rw} is not a mapping; allowed: {{controller, disturbance, ...}}')
+        _unknown(r, _RUN_KEYS, rw)
+        c, d = r.get('controller'), r.get('disturbance')
+        if isinstance(c, bool):  # YAML 1.1 reads a bare off as false
+            c = 'off' if c is False else 'on'
+        if c not in controllers:
+            raise ConfigError(f'{rw}: controller preset {c!r} is unknown; allowed: one of '
+                              + ', '.join(controllers))
+        if d not in disturbances:
+            raise ConfigError(f'{rw}: disturbance preset {d!r} is unknown; allowed: one of '
+                              + ', '.join(disturbances))
+        run_name = str(r.get('name') or f'{c}_{d}')
+        if not _NAME_RE.match(run_name) or run_name in (REPORT, STUDY_JSON, FAILED, MARKER):
+            raise ConfigError(f'{rw}: name {run_name!r} is invalid; allowed: letters, digits, _ . -')
+        if run_name in seen:
+            raise ConfigError(f'{rw}: name {run_name!r} is used twice; allowed: a unique name per run '
+                              '(set name: for repeated controller/disturbance pairs)')
+        seen.add(run_name)
+        extra = [_find_file(n, dirs, rw) for n in _file_list(r.get('params_files'), f'{rw}: params_files')]
+        files = (common + [_find_file(f'{CONTROLLER_PRESET_PREFIX}{c}.yaml', dirs, rw),
+                           _find_file(f'{DISTURBANCE_PRESET_PREFIX}{d}.yaml', dirs, rw)] + extra)
+        dur = _positive(r['duration'], f'{rw}: duration') if r.get('duration') is not None else duration
+        runs.append(RunSpec(run_name, c, d, dur, files))
+    return Study(name=name, path=path, title=str(s.get('title') or f'Study {name}'),
+                 description=str(s.get('description') or '').strip(), params_files=common,
+                 mode=mode, rate=rate, duration=duration, runs=runs)
+
+
+def build_configs(study: Study) -> list:
+    """One RunConfig per run (validated; raises ConfigError naming the run)."""
+    from ..runconfig import build_run_config
+    cfgs = []
+    for r in study.runs:
+        try:
+            cfg = build_run_config(sample_rate=study.rate, duration=r.duration, mode=study.mode,
+                                   param_files=r.param_files)
+        except ConfigError as exc:
+            raise ConfigError(f'study {study.name}, run {r.name}: {exc}') from None
+        cfgs.append(cfg)
+    return cfgs
+
