@@ -14,9 +14,14 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _domains = itertools.count()
 
 
+# Concurrent test sessions on one machine can be kept apart entirely by giving
+# each its own range: SMARTBEAM_TEST_DOMAINS=FIRST:COUNT (default 1:100).
+_FIRST, _COUNT = (int(v) for v in os.environ.get('SMARTBEAM_TEST_DOMAINS', '1:100').split(':'))
+
+
 def next_domain_id() -> int:
-    # Spread by pid so concurrent pytest sessions on one machine rarely meet.
-    return 1 + (os.getpid() * 13 + next(_domains)) % 100
+    # Spread by pid so concurrent pytest sessions in one range rarely meet.
+    return _FIRST + (os.getpid() * 13 + next(_domains)) % _COUNT
 
 
 @pytest.fixture
