@@ -34,7 +34,7 @@ from .formatting import jsonable, markdown_table as _table, numbers
 METRIC_COLUMNS = (
     ('q_peak', 'q peak'), ('q_rms', 'q RMS'), ('settling_time_s', 'settling (s)'),
     ('steady_state_amplitude', 'steady amp.'), ('v_peak', 'v peak (V)'), ('v_rms', 'v RMS (V)'),
-    ('voltage_limit_fraction', 'at limit'),
+    ('amplifier_limit_fraction', 'amp. limited'),
 )
 INDEXED_MODES = ('simulation', 'lockstep')
 
@@ -65,17 +65,27 @@ class Run:
     time_base: str
     t: np.ndarray = field(repr=False)
     q: np.ndarray = field(repr=False)
-    v_a: np.ndarray = field(repr=False)
-    config: dict = field(default_factory=dict, repr=False)
+    v_a: np.ndarray = field(repr=False)           # voltage applied to the patches (the command
+    config: dict = field(default_factory=dict, repr=False)  # in recordings without it)
+    complete: bool | None = None                  # None: nothing to check against (see problems)
+    problems: list = field(default_factory=list)  # why it is not complete, one line each
+    status: dict | None = field(default=None, repr=False)   # the plant's final status
+    v_command: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def samples(self) -> int:
         return len(self.t)
 
+    @property
+    def realtime(self) -> dict | None:
+        return (self.status or {}).get('realtime')
+
     def to_dict(self) -> dict:
         return {'bag': self.bag, 'controller': self.controller, 'disturbance': self.disturbance,
-                'metrics': jsonable(self.metrics), 'truncated': self.truncated, 'mode': self.mode,
-                'sample_rate': self.sample_rate, 'samples': self.samples, 'time_base': self.time_base}
+                'metrics': jsonable(self.metrics), 'truncated': self.truncated,
+                'complete': self.complete, 'problems': list(self.problems), 'mode': self.mode,
+                'sample_rate': self.sample_rate, 'samples': self.samples, 'time_base': self.time_base,
+                'realtime': jsonable(self.realtime)}
 
 
 @dataclass
@@ -91,7 +101,10 @@ class Analysis:
 
     @property
     def exit_code(self) -> int:
-        return 2 if self.fatal else 0
+        """2: some bag unusable; 1: some bag incomplete; 0: every bag complete (or unknown)."""
+        if self.fatal:
+            return 2
+        return 1 if any(r.complete is False for r in self.runs) else 0
 
     def to_dict(self) -> dict:
         return {'runs': [r.to_dict() for r in self.runs],
@@ -123,8 +136,8 @@ def _disturbance(cfg: dict, recorded, t0_ns: int, path: str, warn) -> dict:
     if isinstance(info, dict) and 'kind' in info:
         return info
     # No description stored: take the disturbance's extent from its recording.
-    if recorded is not None and len(recorded[0]):
-        t_ns, h = recorded
+    if recorded is not None and len(recorded.log_ns):
+        t_ns, h = recorded.log_ns, recorded.data
         active = np.flatnonzero(np.any(h != 0.0, axis=1)) if h.size else np.array([], dtype=int)
         if active.size:
             t = (t_ns - t0_ns) * 1e-9
@@ -137,25 +150,86 @@ def _disturbance(cfg: dict, recorded, t0_ns: int, path: str, warn) -> dict:
     return {'kind': 'none', 'start': 0.0, 'end_time': 0.0, 'period': None}
 
 
-def run_from_arrays(path: str, cfg: dict, arrays: dict, dims: list, truncated: bool,
-                    problems: list[Problem]) -> Run:
-    """A Run from a recording's arrays: ``arrays`` {topic: (log_ns, data)} with at least
-    the modal state and the actuator voltages, ``dims`` the modal state's layout and
-    ``cfg`` the stored run configuration. Raises Unusable; appends warnings."""
+def _by_sample(tagged, n: int, hold: bool) -> np.ndarray | None:
+    """Rows of a tagged stream placed at their sample index 0 .. n-1 (first of duplicates);
+    samples without a row hold the row before (``hold``) or stay NaN."""
+    if tagged is None or not len(tagged.k):
+        return None
+    out = np.full((n, tagged.data.shape[1]), np.nan)
+    ks = tagged.k
+    ok = (ks >= 0) & (ks < n)
+    # first occurrence of each k wins: write in reverse order
+    idx = np.flatnonzero(ok)[::-1]
+    out[ks[idx]] = tagged.data[idx]
+    if hold:
+        last = np.zeros(tagged.data.shape[1])
+        for i in range(n):
+            if np.isnan(out[i, 0]):
+                out[i] = last
+            else:
+                last = out[i]
+    return out
+
+
+def settling_window_of(cfg: dict) -> float | None:
+    """3 periods of the slowest controlled plant mode, from the stored plant parameters."""
+    from .metrics import settling_window
+    from .model import BeamModel
+    plant = _model_params(cfg)
+    if not plant:
+        return None
+    try:
+        model = BeamModel(plant)
+    except Exception:  # noqa: BLE001 - a stored configuration from elsewhere
+        return None
+    ctrl = cfg.get('controller_params') if isinstance(cfg.get('controller_params'), dict) else {}
+    n_ctrl = ctrl.get('beam.num_modes', model.n_modes)
+    return settling_window(model.frequencies_hz, min(model.n_modes, int(n_ctrl)))
+
+
+def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: dict | None,
+                       truncated: bool, problems: list[Problem]) -> Run:
+    """A Run from a recording: ``tagged`` {topic: bag.arrays.Tagged} with at least the modal
+    state and the actuator voltages, ``dims`` the modal state's data layout, ``cfg`` the stored
+    run configuration, ``status`` the plant's final status. Raises Unusable; appends warnings."""
+    from . import completeness
     from .metrics import compute_metrics
 
     def warn(message: str) -> None:
         problems.append(Problem(path, message, False))
 
-    q_ns, X = arrays[topics.MODAL_STATE]
-    va_ns, VA = arrays[topics.ACTUATOR]
+    ms, act = tagged[topics.MODAL_STATE], tagged[topics.ACTUATOR]
+    X = ms.data
     n_modes = dims[1][1] if len(dims) == 2 else X.shape[1] // 2
     if X.shape[1] != 2 * n_modes or n_modes < 1:
         raise Unusable(f'{path}: {topics.MODAL_STATE} has {X.shape[1]} values per message, '
-                        f'expected q and qdot of {n_modes} modes')
-
+                       f'expected q and qdot of {n_modes} modes')
     mode, rate = cfg.get('mode'), _rate(cfg)
-    if mode in INDEXED_MODES and rate:
+    applied = tagged.get(topics.APPLIED)
+    v_command = None
+    if ms.tagged and rate:
+        # Sample tags: every mode has the same time base, t_k of the tag.
+        n = int(ms.k.max()) + 1
+        states = _by_sample(ms, n, hold=False)
+        have = ~np.isnan(states[:, 0])
+        n = int(np.flatnonzero(have)[-1]) + 1 if have.any() else 0
+        if n == 0:
+            raise Unusable(f'{path}: {topics.MODAL_STATE} holds no sample of the run')
+        states = states[:n]
+        if not have[:n].all():
+            warn(f'{path}: {int((~have[:n]).sum())} of {n} samples of {topics.MODAL_STATE} are '
+                 'missing; the analysis holds the sample before')
+            states = _by_sample(ms, n, hold=True)
+        t = _indexed_times(n, rate)
+        q = np.ascontiguousarray(states[:, :n_modes])
+        v_command = _by_sample(act, n, hold=True)
+        v_app = _by_sample(applied, n, hold=True) if applied is not None and applied.tagged else None
+        v_a = np.ascontiguousarray(v_app if v_app is not None else v_command)
+        if v_command is not None:
+            v_command = np.ascontiguousarray(v_command)
+        time_base = 'sample index k (sample tag) -> t_k'
+    elif mode in INDEXED_MODES and rate:
+        q_ns, VA = ms.log_ns, act.data
         n = min(len(X), len(VA))
         if len(X) != len(VA) and not truncated:
             warn(f'{path}: {len(X)} modal-state but {len(VA)} actuator messages in a {mode} '
@@ -167,6 +241,7 @@ def run_from_arrays(path: str, cfg: dict, arrays: dict, dims: list, truncated: b
     else:
         if mode in INDEXED_MODES:
             warn(f'{path}: {mode} bag without a valid sample_rate; using log time')
+        q_ns, va_ns, VA = ms.log_ns, act.log_ns, act.data
         t = (q_ns - q_ns[0]) * 1e-9
         q = np.ascontiguousarray(X[:, :n_modes])
         # The plant holds the last command it received: zero-order hold on its samples.
@@ -174,18 +249,31 @@ def run_from_arrays(path: str, cfg: dict, arrays: dict, dims: list, truncated: b
         v_a = np.where((idx >= 0)[:, None], VA[np.clip(idx, 0, None)], 0.0)
         time_base = 'log time'
 
-    dist = _disturbance(cfg, arrays.get(topics.DISTURBANCE), int(q_ns[0]), path, warn)
+    dist = _disturbance(cfg, tagged.get(topics.DISTURBANCE), int(ms.log_ns[0]), path, warn)
     vlim = cfg.get('voltage_limit')
     vlim = float(vlim) if isinstance(vlim, (int, float)) and not isinstance(vlim, bool) else None
     try:
-        metrics = compute_metrics(t, q, v_a, dist, vlim)
+        metrics = compute_metrics(t, q, v_command if v_command is not None else v_a, dist, vlim,
+                                  v_applied=v_a if v_command is not None and applied is not None
+                                  else None, settling_window=settling_window_of(cfg))
     except (ValueError, TypeError, KeyError) as exc:
         raise Unusable(f'{path}: metrics cannot be computed ({exc})') from None
+    if ms.tagged:
+        streams = {topic: a.k for topic, a in tagged.items()}
+        runs = set(ms.run)
+        complete, why = completeness.check(status, streams, mode, next(iter(runs)) if len(runs) == 1
+                                           else None, truncated)
+        if len(runs) > 1:
+            complete, why = False, why + [f'{topics.MODAL_STATE} mixes runs {sorted(runs)}']
+    else:
+        complete, why = None, ['recorded without sample tags (an older recording): completeness '
+                               'cannot be checked']
     controller = cfg.get('controller')
     disturbance = cfg.get('disturbance') if isinstance(cfg.get('disturbance'), str) else dist.get('kind')
     return Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
                metrics=metrics, truncated=truncated, mode=mode, sample_rate=rate,
-               time_base=time_base, t=t, q=q, v_a=v_a, config=cfg)
+               time_base=time_base, t=t, q=q, v_a=v_a, config=cfg, complete=complete, problems=why,
+               status=status, v_command=v_command)
 
 
 def one_line(exc: BaseException) -> str:
@@ -196,10 +284,15 @@ def one_line(exc: BaseException) -> str:
 
 def markdown_table(runs: Iterable[Run]) -> str:
     """One row per run; per-mode and per-actuator metrics as comma-separated lists."""
-    head = ['bag', 'controller', 'disturbance'] + [label for _, label in METRIC_COLUMNS] + ['truncated']
+    head = (['bag', 'controller', 'disturbance'] + [label for _, label in METRIC_COLUMNS]
+            + ['truncated', 'complete'])
     return _table(head, ([os.path.basename(os.path.normpath(r.bag)), r.controller, r.disturbance]
                          + [numbers(r.metrics.get(key), ', ', 3) for key, _ in METRIC_COLUMNS]
-                         + ['yes' if r.truncated else 'no'] for r in runs))
+                         + ['yes' if r.truncated else 'no', _complete_cell(r)] for r in runs))
+
+
+def _complete_cell(r: Run) -> str:
+    return {True: 'yes', False: 'NO', None: 'unknown'}[r.complete]
 
 
 def _safe(name: str) -> str:
@@ -272,6 +365,13 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None) ->
             f.write(f'- `{key}`: {text}\n')
         if any(r.truncated for r in runs):
             f.write('\nTruncated bags (writer killed) are analysed up to their last complete chunk.\n')
+        unsure = [r for r in runs if r.complete is not True]
+        if unsure:
+            f.write('\n## Incomplete or unchecked recordings\n\n')
+            for r in unsure:
+                word = 'incomplete' if r.complete is False else 'not checked'
+                f.write(f'- `{os.path.basename(os.path.normpath(r.bag))}` ({word}): '
+                        + '; '.join(r.problems) + '\n')
     json_path = os.path.join(out_dir, 'metrics.json')
     result.outputs += [md_path, json_path]
     with open(json_path, 'w', encoding='utf-8') as f:

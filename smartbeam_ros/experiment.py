@@ -101,14 +101,12 @@ def check_stable(cfg: RunConfig, allow_unstable: bool) -> str | None:
 
 
 # ------------------------------------------------------------- in-process
-def simulate_config(cfg: RunConfig):
+def simulate_config(cfg: RunConfig, events: dict | None = None):
     """Run a RunConfig in-process: (SimResult, metrics dict)."""
-    from .metrics import compute_metrics
     from .simulation import simulate
-    dist = cfg.build_disturbance()
-    result = simulate(cfg.build_plant(), cfg.build_controller(), dist, cfg.sample_rate, cfg.duration)
-    metrics = compute_metrics(result.t, result.q, result.v_a, dist.describe(), cfg.voltage_limit())
-    return result, metrics
+    result = simulate(cfg.build_plant(), cfg.build_controller(), cfg.build_disturbance(),
+                      cfg.sample_rate, cfg.duration, events=events, plant_io=cfg.plant)
+    return result, result.metrics()
 
 
 def run_in_process(cfg: RunConfig, out: str | None = None, source: str = 'simulate') -> ExperimentResult:

@@ -68,9 +68,41 @@ PLANT_LOOP_PARAMS = spec_table([
               'separately)', 's', low=0.0, high=60.0),
     ParamSpec('progress_interval', 0.0, 'double',
               'Print "progress k/K" to stdout this often (0: never)', 's', low=0.0),
+    ParamSpec('run_id', '', 'string',
+              'Run id carried in every sample tag (letters, digits, _ and -); empty: a new random id',
+              ),
+    ParamSpec('max_command_age', 2, 'int',
+              'Real time: a command is applied only while the sample it answers is at most this '
+              'many samples old; older ones are refused (counted as late) and a held command that '
+              'grows older gives zero actuation', 'samples', low=0, high=1000),
+    ParamSpec('ack_timeout', 5.0, 'double',
+              'At the end of a run, how long to wait for every subscriber to acknowledge the '
+              "plant's samples before the run is announced done", 's', low=0.0, low_open=True),
 ])
 # Changing the model or the loop of a running plant has no sensible meaning.
 PLANT_ADJUSTABLE = frozenset({'step_timeout', 'watchdog_timeout', 'progress_interval'})
+
+
+def peer_param(role: str, node: str) -> ParamSpec:
+    """The node name whose publishers this node accepts as its ``role`` input."""
+    return ParamSpec(f'peers.{role}', node, 'string',
+                     f'Node whose publishers are accepted as the {role} (by GID from graph '
+                     'discovery; messages of any other publisher are counted and never used)')
+
+
+PEER_PLANT = peer_param('plant', PLANT_NODE)
+PEER_CONTROLLER = peer_param('controller', CONTROLLER_NODE)
+PEER_DISTURBANCE = peer_param('disturbance', DISTURBANCE_NODE)
+
+CONTROLLER_LOOP_PARAMS = spec_table([
+    PEER_PLANT,
+    ParamSpec('stability.plant_model', '', 'string',
+              "JSON object of the plant's model parameters (beam.*, piezo.*, load.*) for the "
+              'stability check of a parameter change; empty: the check uses the controller\'s own '
+              'model'),
+    ParamSpec('stability.allow_unstable', False, 'bool',
+              'Accept parameter changes that make the sampled closed loop unstable'),
+])
 
 # The disturbance node's own loop (the force itself is disturbance.DISTURBANCE_PARAMS).
 DISTURBANCE_LOOP_PARAMS = spec_table([
@@ -125,16 +157,23 @@ def _tables() -> dict[str, dict[str, ParamSpec]]:
     from .controllers import CONTROLLER_PARAMS
     from .disturbance import DISTURBANCE_PARAMS
     from .model import MODEL_PARAMS
+    from .simulation import PLANT_IO_PARAMS
     node_common = {'sample_rate': SAMPLE_RATE, 'qos_depth': QOS_DEPTH,
                    'realtime_priority': REALTIME_PRIORITY}
     return {
-        PLANT_NODE: _read_only({**MODEL_PARAMS, **node_common, **PLANT_LOOP_PARAMS}, PLANT_ADJUSTABLE),
+        PLANT_NODE: _read_only({**MODEL_PARAMS, **PLANT_IO_PARAMS, **node_common, **PLANT_LOOP_PARAMS,
+                                'peers.controller': PEER_CONTROLLER,
+                                'peers.disturbance': PEER_DISTURBANCE}, PLANT_ADJUSTABLE),
         # The control law and its gains can be switched on a running controller; its model cannot.
-        CONTROLLER_NODE: {**_read_only({**MODEL_PARAMS, **node_common}), **CONTROLLER_PARAMS},
+        CONTROLLER_NODE: {**_read_only({**MODEL_PARAMS, **node_common, **CONTROLLER_LOOP_PARAMS}),
+                          **CONTROLLER_PARAMS},
         # The force can be changed while running; the node's loop cannot.
         DISTURBANCE_NODE: {**DISTURBANCE_PARAMS,
-                           **_read_only({'qos_depth': QOS_DEPTH, **DISTURBANCE_LOOP_PARAMS})},
-        RECORDER_NODE: _read_only({'qos_depth': QOS_DEPTH, **RECORDER_PARAMS}),
+                           **_read_only({'qos_depth': QOS_DEPTH, **DISTURBANCE_LOOP_PARAMS,
+                                         'peers.plant': PEER_PLANT})},
+        RECORDER_NODE: _read_only({'qos_depth': QOS_DEPTH, **RECORDER_PARAMS, 'peers.plant': PEER_PLANT,
+                                   'peers.controller': PEER_CONTROLLER,
+                                   'peers.disturbance': PEER_DISTURBANCE}),
         REPLAY_NODE: _read_only(REPLAY_PARAMS),
     }
 

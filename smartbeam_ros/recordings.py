@@ -27,13 +27,13 @@ from typing import Iterable
 import numpy as np
 
 from . import __version__, topics
-from .analysis import Analysis, Problem, Unusable, one_line, run_from_arrays, write_outputs
+from .analysis import Analysis, Problem, Unusable, one_line, run_from_recording, write_outputs
 from .bag import BagError, BagReader, BagWriter
 from .simulation import sample_time_ns
 
 # Order of the topics within one sample (causal order of the loop).
 _SAMPLE_ORDER = (topics.MODAL_STATE, topics.SENSOR, topics.DISTURBANCE, topics.ACTUATOR,
-                 topics.DIAGNOSTICS)
+                 topics.DIAGNOSTICS, topics.APPLIED)
 
 
 # ------------------------------------------------------------- writing
@@ -48,6 +48,8 @@ def _rows(result) -> dict[str, np.ndarray]:
         topics.DISTURBANCE: np.asarray(result.h, dtype=float).reshape(K, 1),
         topics.ACTUATOR: np.asarray(result.v_a, dtype=float).reshape(K, -1),
     }
+    if getattr(result, 'v_applied', None) is not None:
+        rows[topics.APPLIED] = np.asarray(result.v_applied, dtype=float).reshape(K, -1)
     diag = getattr(result, 'diagnostics', None) or {}
     if diag:
         missing = [r for r in topics.DIAGNOSTIC_ROWS if r not in diag]
@@ -81,6 +83,7 @@ def write_simulation_bag(result, out_dir: str, run_config: dict, overwrite: bool
     config.setdefault('mode', 'simulation')
     config.setdefault('sample_rate', rate)
     config.setdefault('version', __version__)
+    run = config.setdefault('run_id', topics.new_run_id())
 
     # One message per topic, built once with its layout; only .data changes.
     templates = {}
@@ -94,21 +97,63 @@ def write_simulation_bag(result, out_dir: str, run_config: dict, overwrite: bool
             if dims[0][2] != rows[name].shape[1]:
                 raise ValueError(f'{name}: {rows[name].shape[1]} values per sample do not fit '
                                  f'its layout {dims!r}')
-            templates[name] = make_array(rows[name][0] if K else [0.0] * dims[0][2], dims)
+            templates[name] = make_array(rows[name][0] if K else [0.0] * dims[0][2],
+                                         dims + [(topics.sample_label(0, run), 1, 1)])
 
     qos = data_qos()
     with BagWriter(out_dir, metadata=config, overwrite=overwrite, **writer_options) as writer:
         for name in templates:
             writer.add_topic(name, topics.TOPIC_TYPES[name], qos=qos)
+        tags = {name: msg.layout.dim[-1] for name, msg in templates.items()}
         for k in range(K):
             stamp = sample_time_ns(k, rate)
+            label = topics.sample_label(k, run)
             for name, msg in templates.items():
                 msg.data = rows[name][k]
+                tags[name].label = label
                 writer.write(name, serialize_message(msg), stamp, stamp)
+        writer.add_metadata('plant_status', simulation_status(result, run))
     return writer.path
 
 
+def simulation_status(result, run: str) -> dict:
+    """The plant's final status of an in-process run, as plant_node reports it."""
+    x, clipped = getattr(result, 'x_final', None), getattr(result, 'clip_count', None)
+    return {'state': 'done', 'run': run, 'steps': int(len(result.t)), 'n_steps': int(len(result.t)),
+            'mode': 'simulation',
+            'final_state': None if x is None else [float(v) for v in np.asarray(x).ravel()],
+            'amplifier': {'clipped_samples': None if clipped is None else [int(c) for c in clipped]}}
+
+
 # ------------------------------------------------------------- reading
+def plant_status(reader) -> dict | None:
+    """The plant's final status of a bag: the recorder's Metadata record, else the last
+    final message on /beam/plant_status."""
+    import json
+    record = reader.records.get('plant_status')
+    if record:
+        out = {}
+        for key, text in record.items():
+            try:
+                out[key] = json.loads(text)
+            except (TypeError, ValueError):
+                out[key] = text
+        return out
+    if reader.topics.get(topics.PLANT_STATUS) != topics.STRING:
+        return None
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String
+    final = None
+    for _, data, _, _ in reader.messages([topics.PLANT_STATUS]):
+        try:
+            status = json.loads(deserialize_message(data, String).data)
+        except Exception:  # noqa: BLE001 - a foreign message on the topic
+            continue
+        if isinstance(status, dict) and status.get('state') in ('done', 'failed', 'stopped'):
+            final = status
+    return final
+
+
 def load_run(path: str, problems: list[Problem]):
     """Read one bag into an analysis.Run; raises analysis.Unusable or BagError; appends warnings."""
     reader = BagReader(path)
@@ -127,13 +172,10 @@ def load_run(path: str, problems: list[Problem]):
     if not cfg:
         problems.append(Problem(path, f'{path}: no run configuration stored; controller and '
                                       'disturbance unknown, time from log time', False))
-    wanted = [topics.MODAL_STATE, topics.ACTUATOR]
-    if (reader.topics.get(topics.DISTURBANCE) == reader.topics[topics.MODAL_STATE]
-            and not isinstance(cfg.get('disturbance_info'), dict)):  # only to infer its extent
-        wanted.append(topics.DISTURBANCE)
-    arrays = reader.arrays_many(wanted)  # one pass over the file
-    return run_from_arrays(path, cfg, arrays, reader.dims(topics.MODAL_STATE), reader.truncated,
-                           problems)
+    wanted = [t for t in topics.PER_SAMPLE_TOPICS if reader.topics.get(t) == topics.FLOAT_ARRAY]
+    tagged = reader.tagged(wanted)  # one pass over the file
+    return run_from_recording(path, cfg, tagged, reader.dims(topics.MODAL_STATE), plant_status(reader),
+                              reader.truncated, problems)
 
 
 def analyze_bags(paths: Iterable[str], out_dir: str | None = None,

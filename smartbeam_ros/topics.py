@@ -1,19 +1,36 @@
-"""The topic contract: names, types and Float64MultiArray layouts (no ROS import).
+"""The topic contract: names, types, Float64MultiArray layouts and sample tags (no ROS import).
 
 Every Float64MultiArray carries a labelled layout so that a recording explains
 its own columns. ``layout(topic, ...)`` returns the dims as
 (label, size, stride) tuples, outermost first, as MultiArrayDimension wants.
+
+**Sample tags.** Float64MultiArray has no header, so every per-sample message
+names its sample in its layout: the last dimension is labelled
+``k=<sample index> run=<run id>`` with size 1 and stride 1. It adds no
+element (a 2-vector becomes a 2 x 1 array), so readers that ignore it see the
+same data. The plant tags sample k of its streams with k; the controller
+copies the tag of the sensor sample it answers onto its command and
+diagnostics; the disturbance node tags h(t_k) with k. The run id is the
+plant's (one per run), so a message of an earlier run is never taken for
+one of this run.
 """
 from __future__ import annotations
+
+import re
 
 SENSOR = '/beam/sensor_voltage'
 ACTUATOR = '/beam/actuator_voltage'
 DISTURBANCE = '/beam/disturbance'
 MODAL_STATE = '/beam/modal_state'
 DIAGNOSTICS = '/beam/controller_diagnostics'
+APPLIED = '/beam/applied_voltage'
 CLOCK = '/clock'
+PLANT_STATUS = '/beam/plant_status'
+RECORDER_STATUS = '/beam/recorder_status'
+EMERGENCY_STOP = '/beam/emergency_stop'
 
 FLOAT_ARRAY = 'std_msgs/msg/Float64MultiArray'
+STRING = 'std_msgs/msg/String'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
 
 TOPIC_TYPES = {
@@ -22,11 +39,49 @@ TOPIC_TYPES = {
     DISTURBANCE: FLOAT_ARRAY,
     MODAL_STATE: FLOAT_ARRAY,
     DIAGNOSTICS: FLOAT_ARRAY,
+    APPLIED: FLOAT_ARRAY,
     CLOCK: CLOCK_TYPE,
+    PLANT_STATUS: STRING,
+    EMERGENCY_STOP: STRING,
 }
 
-# Topics a run records by default (all of the graph's data topics).
-RECORDED_TOPICS = (SENSOR, ACTUATOR, DISTURBANCE, MODAL_STATE, DIAGNOSTICS)
+# Topics with one message per sample, each tagged with its sample index.
+PER_SAMPLE_TOPICS = (SENSOR, ACTUATOR, DISTURBANCE, MODAL_STATE, DIAGNOSTICS, APPLIED)
+# The plant's own per-sample streams: exactly one message for every sample k of a run.
+PLANT_STREAMS = (SENSOR, MODAL_STATE, APPLIED)
+
+# Topics a run records by default (all of the graph's data topics, and the plant's status).
+RECORDED_TOPICS = (SENSOR, ACTUATOR, DISTURBANCE, MODAL_STATE, DIAGNOSTICS, APPLIED, PLANT_STATUS,
+                   EMERGENCY_STOP)
+
+_TAG = re.compile(r'^k=(\d+) run=([0-9A-Za-z_-]*)$')
+
+
+def new_run_id() -> str:
+    """A fresh run id (8 hex digits)."""
+    import secrets
+    return secrets.token_hex(4)
+
+
+def sample_label(k: int, run: str) -> str:
+    """The label of the tag dimension of sample ``k`` of run ``run``."""
+    return f'k={int(k)} run={run}'
+
+
+def parse_sample_label(label: str) -> tuple[int, str] | None:
+    """(k, run) of a tag label, or None when the label is not a sample tag."""
+    m = _TAG.match(label)
+    return (int(m.group(1)), m.group(2)) if m else None
+
+
+def split_tag(dims):
+    """(data dims, (k, run) or None): a layout without its sample tag, and the tag."""
+    dims = list(dims)
+    if dims and dims[-1][1] == 1 and dims[-1][2] == 1:
+        tag = parse_sample_label(dims[-1][0])
+        if tag is not None:
+            return dims[:-1], tag
+    return dims, None
 
 # Rows of the diagnostics array, each one value per mode.
 DIAGNOSTIC_ROWS = ('proxy_error', 'sliding_force', 'compensator', 'saturated', 'modal_command')
@@ -40,6 +95,8 @@ def layout(topic: str, n_modes: int = 0, n_sensors: int = 0, n_actuators: int = 
         return [('actuator_voltage_V', n_actuators, n_actuators)]
     if topic == DISTURBANCE:
         return [('h_N', 1, 1)]
+    if topic == APPLIED:
+        return [('applied_voltage_V', n_actuators, n_actuators)]
     if topic == MODAL_STATE:
         return [('q,qdot', 2, 2 * n_modes), ('mode', n_modes, n_modes)]
     if topic == DIAGNOSTICS:

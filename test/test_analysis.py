@@ -87,6 +87,12 @@ def _expected_rows(res: SimResult) -> dict:
     }
 
 
+def _run_id(path):
+    import yaml
+    meta = yaml.safe_load(open(Path(path) / 'metadata.yaml'))['rosbag2_bagfile_information']
+    return json.loads(meta['custom_data']['smartbeam_run.config_json'])['run_id']
+
+
 def test_simulation_bag_with_rosbags_and_mcap_ros2(study):
     from mcap.reader import make_reader
     from mcap_ros2.decoder import DecoderFactory
@@ -110,9 +116,12 @@ def test_simulation_bag_with_rosbags_and_mcap_ros2(study):
             msg = reader.deserialize(raw, conn.msgtype)
             got[conn.topic].append((stamp, [(d.label, d.size, d.stride) for d in msg.layout.dim],
                                     np.asarray(msg.data)))
+    run = _run_id(path)
     for topic, rows in expected.items():
         assert [g[0] for g in got[topic]] == stamps
-        assert all(g[1] == layouts[topic] for g in got[topic])
+        # The data layout, then the sample tag k of message k (size 1, stride 1: no elements).
+        assert all(g[1] == layouts[topic] + [(f'k={k} run={run}', 1, 1)]
+                   for k, g in enumerate(got[topic]))
         np.testing.assert_array_equal(np.array([g[2] for g in got[topic]]), rows)
 
     with open(Path(path) / f'{Path(path).name}_0.mcap', 'rb') as f:

@@ -1,47 +1,74 @@
 """Float64MultiArray topics of a bag as numpy arrays (one pass over the file)."""
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Iterable
 
-from ..topics import FLOAT_ARRAY
+import numpy as np
+
+from ..topics import FLOAT_ARRAY, parse_sample_label, split_tag
 from .errors import BagError
 from .scan import why
 
 
-def read_arrays(reader, topics: Iterable[str]) -> dict:
-    """{topic: (log_ns (n,) int64, data (n, width) float64)} for Float64MultiArray topics."""
-    import numpy as np
+@dataclass
+class Tagged:
+    """One Float64MultiArray topic of a bag, message by message (n rows)."""
+
+    log_ns: np.ndarray      # (n,) int64 receive time
+    pub_ns: np.ndarray      # (n,) int64 publication (source) time
+    k: np.ndarray           # (n,) int64 sample index of the tag, -1 without a tag
+    run: list               # (n,) run id of the tag, '' without a tag
+    data: np.ndarray        # (n, width)
+
+    @property
+    def tagged(self) -> bool:
+        return bool(len(self.k)) and bool(np.all(self.k >= 0))
+
+
+def read_tagged(reader, topics: Iterable[str]) -> dict:
+    """{topic: Tagged} for Float64MultiArray topics, in one pass over the file."""
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64MultiArray
 
     topics = list(topics)
     for topic in topics:
         check_array_topic(reader, topic)
-    times = {t: [] for t in topics}
-    rows = {t: [] for t in topics}
-    for topic, data, log_ns, _ in reader.messages(topics):
-        r = rows[topic]
+    cols = {t: ([], [], [], [], []) for t in topics}
+    for topic, data, log_ns, pub_ns in reader.messages(topics):
+        log, pub, ks, runs, rows = cols[topic]
         try:
             msg = deserialize_message(data, Float64MultiArray)
         except Exception as exc:  # noqa: BLE001 - bad CDR bytes
-            raise BagError(f'{reader.path}: {topic} message {len(r)} does not decode as '
+            raise BagError(f'{reader.path}: {topic} message {len(rows)} does not decode as '
                            f'Float64MultiArray ({why(exc)})') from None
-        if r and len(msg.data) != len(r[0]):
-            raise BagError(f'{reader.path}: {topic} message {len(r)} has {len(msg.data)} values, '
-                           f'the first had {len(r[0])}')
-        times[topic].append(log_ns)
-        r.append(msg.data)
+        if rows and len(msg.data) != len(rows[0]):
+            raise BagError(f'{reader.path}: {topic} message {len(rows)} has {len(msg.data)} values, '
+                           f'the first had {len(rows[0])}')
+        dims = msg.layout.dim
+        tag = parse_sample_label(dims[-1].label) if dims else None
+        log.append(log_ns)
+        pub.append(pub_ns)
+        ks.append(tag[0] if tag else -1)
+        runs.append(tag[1] if tag else '')
+        rows.append(msg.data)
     out = {}
-    for topic in topics:
-        r = rows[topic]
-        width = len(r[0]) if r else 0
-        out[topic] = (np.array(times[topic], dtype=np.int64),
-                      np.array(r, dtype=float).reshape(len(r), width))
+    for topic, (log, pub, ks, runs, rows) in cols.items():
+        width = len(rows[0]) if rows else 0
+        out[topic] = Tagged(np.array(log, dtype=np.int64), np.array(pub, dtype=np.int64),
+                            np.array(ks, dtype=np.int64), runs,
+                            np.array(rows, dtype=float).reshape(len(rows), width))
     return out
 
 
+def read_arrays(reader, topics: Iterable[str]) -> dict:
+    """{topic: (log_ns (n,) int64, data (n, width) float64)} for Float64MultiArray topics."""
+    return {t: (a.log_ns, a.data) for t, a in read_tagged(reader, topics).items()}
+
+
 def first_dims(reader, topic: str) -> list[tuple[str, int, int]]:
-    """The layout (label, size, stride) of the first message on ``topic``, or []."""
+    """The data layout (label, size, stride) of the first message on ``topic``, without its
+    sample tag, or []."""
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64MultiArray
     from ..msgs import array_dims
@@ -49,7 +76,7 @@ def first_dims(reader, topic: str) -> list[tuple[str, int, int]]:
     check_array_topic(reader, topic)
     for _, data, _, _ in reader.messages([topic]):
         try:
-            return array_dims(deserialize_message(data, Float64MultiArray))
+            return split_tag(array_dims(deserialize_message(data, Float64MultiArray)))[0]
         except Exception as exc:  # noqa: BLE001
             raise BagError(f'{reader.path}: {topic} message 0 does not decode ({why(exc)})') from None
     return []

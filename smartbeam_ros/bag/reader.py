@@ -7,7 +7,7 @@ from typing import Iterable, Iterator
 
 import yaml
 
-from .arrays import first_dims, read_arrays
+from .arrays import first_dims, read_arrays, read_tagged
 from .errors import BagError
 from .format import CONFIG_KEY, CONFIG_RECORD, CUSTOM_DATA_KEY, STORAGE_ID
 from .metadata import read_bag_info
@@ -231,8 +231,13 @@ class BagReader:
         """{topic: (log_ns, data)} for several Float64MultiArray topics in one pass over the file."""
         return read_arrays(self, topics)
 
+    def tagged(self, topics: Iterable[str]) -> dict:
+        """{topic: arrays.Tagged} (data with sample tags and both times), one pass."""
+        return read_tagged(self, topics)
+
     def dims(self, topic: str) -> list[tuple[str, int, int]]:
-        """The layout (label, size, stride) of the first message on ``topic``, or []."""
+        """The data layout (label, size, stride) of the first message on ``topic`` (without
+        its sample tag), or []."""
         return first_dims(self, topic)
 
     def __enter__(self):

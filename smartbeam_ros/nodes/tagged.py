@@ -1,0 +1,147 @@
+"""Per-sample messages on the wire: publishing them tagged, taking them checked.
+
+Outgoing: :class:`TaggedPublisher` publishes a Float64MultiArray with its
+labelled layout and the sample tag (``topics.sample_label``) as the last
+dimension. Incoming: :class:`TaggedInput` takes the raw (serialized) message
+and its message info from a raw subscription and checks, cheapest first,
+that it comes from the expected peer (publisher GID, ``steps.PeerFilter``),
+decodes as a Float64MultiArray, carries a sample tag, has the expected
+number of values and that every value is finite. Anything else raises
+``steps.Refused`` with the reason in words; the node counts it per reason
+and source and warns at most every few seconds.
+"""
+from __future__ import annotations
+
+import math
+import time
+
+from ..steps import PeerFilter, Refused
+from ..topics import parse_sample_label, sample_label
+
+_PEER_REFRESH_S = 0.2   # at most this often on an unknown publisher
+_PEER_POLL_S = 1.0      # and this often anyway (a restarted peer appears)
+
+
+class TaggedPublisher:
+    """Float64MultiArray with a fixed labelled layout plus the sample tag, built once."""
+
+    def __init__(self, node, topic: str, dims, qos):
+        from std_msgs.msg import Float64MultiArray
+        from ..msgs import make_array
+        self._msg = make_array([0.0] * dims[0][2], list(dims) + [(sample_label(0, ''), 1, 1)])
+        self._tag = self._msg.layout.dim[-1]
+        self._pub = node.create_publisher(Float64MultiArray, topic, qos)
+        self.topic = topic
+        self.failures = Drops(node, topic, what='could not publish on')
+
+    def publish(self, values, k: int, run: str) -> None:
+        self._msg.data = [float(v) for v in values]
+        self._tag.label = sample_label(k, run)
+        try:
+            self._pub.publish(self._msg)
+        except Exception as exc:  # rclpy raises RCLError when the middleware refuses
+            import rclpy
+            if not rclpy.ok():
+                raise
+            self.failures.drop(f'publish failed: {str(exc).splitlines()[0][:80]}')
+
+    @property
+    def publisher(self):
+        return self._pub
+
+
+class Drops:
+    """Counts refused input by reason and warns at most once per ``period`` seconds."""
+
+    def __init__(self, node, topic: str, period: float = 2.0, what: str = 'dropped message on'):
+        self.node, self.topic, self.period, self.what = node, topic, period, what
+        self.count = 0
+        self.by_reason: dict[str, int] = {}
+        self._last = -math.inf
+
+    def drop(self, why: str, kind: str | None = None) -> None:
+        self.count += 1
+        key = kind or why
+        self.by_reason[key] = self.by_reason.get(key, 0) + 1
+        now = time.monotonic()
+        if now - self._last >= self.period:
+            self._last = now
+            self.node.get_logger().warning(f'{self.what} {self.topic} ({why}); {self.count} so far')
+
+
+class TaggedInput:
+    """One per-sample input topic of a node: a raw subscription's messages checked and decoded."""
+
+    def __init__(self, node, topic: str, width: int, peer: str | None):
+        self.node = node
+        self.topic = topic
+        self.width = width
+        self.peers = PeerFilter(topic, peer) if peer else None
+        self.drops = Drops(node, topic)
+        self._next_refresh = 0.0
+        self._next_poll = 0.0
+
+    # ---------------------------------------------------------------- peers
+    def refresh(self, force: bool = False) -> None:
+        """Re-resolve the peer's publisher GIDs from graph discovery."""
+        if self.peers is None:
+            return
+        now = time.monotonic()
+        if not force and now < self._next_refresh:
+            return
+        self._next_refresh = now + _PEER_REFRESH_S
+        self._next_poll = now + _PEER_POLL_S
+        infos = self.node.get_publishers_info_by_topic(self.topic)
+        self.peers.update((i.node_name, i.node_namespace, bytes(i.endpoint_gid)) for i in infos)
+
+    def poll(self) -> None:
+        """Refresh now and then (called from the node's idle time)."""
+        if self.peers is not None and time.monotonic() >= self._next_poll:
+            self.refresh(force=True)
+
+    @property
+    def conflict(self) -> str | None:
+        return self.peers.conflict if self.peers is not None else None
+
+    def source(self, info) -> str:
+        gid = bytes(info['publisher_gid']['data'])
+        return self.peers.source(gid) if self.peers is not None else gid.hex()[:12]
+
+    # ---------------------------------------------------------------- decoding
+    def take(self, raw: bytes, info):
+        """(values, k, run, gid, sequence number) of an acceptable message; else Refused."""
+        gid = bytes(info['publisher_gid']['data'])
+        if self.peers is not None and not self.peers.accepts(gid):
+            self.refresh()
+            if not self.peers.accepts(gid):
+                name = self.peers.refuse(gid)
+                raise Refused(f'from foreign publisher {name}; only {self.peers.expected} drives '
+                              f'{self.topic}', 'foreign')
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import Float64MultiArray
+        try:
+            msg = deserialize_message(raw, Float64MultiArray)
+        except Exception:  # noqa: BLE001 - bytes from the network
+            raise Refused('not a std_msgs/Float64MultiArray') from None
+        dims = msg.layout.dim
+        tag = parse_sample_label(dims[-1].label) if dims else None
+        if tag is None:
+            raise Refused('no sample tag (the last layout dimension must be labelled '
+                          "'k=<sample> run=<run id>')")
+        data = msg.data
+        if len(data) != self.width:
+            raise Refused(f'{len(data)} values, expected {self.width}')
+        values = [float(v) for v in data]
+        for i, v in enumerate(values):
+            if not math.isfinite(v):
+                raise Refused(f'value {i} is {"NaN" if v != v else v}')
+        return values, tag[0], tag[1], gid, info.get('publication_sequence_number')
+
+    def refuse(self, exc: Refused) -> None:
+        self.drops.drop(str(exc), getattr(exc, 'kind', None))
+
+    def summary(self) -> dict:
+        out = {'refused': dict(self.drops.by_reason)}
+        if self.peers is not None and self.peers.foreign:
+            out['foreign'] = dict(self.peers.foreign)
+        return out
