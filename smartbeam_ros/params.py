@@ -124,6 +124,10 @@ class ParamSpec:
                 raise bad('not a bool')
             return value
         if self.kind == 'string':
+            if isinstance(value, bool):
+                # YAML 1.1, which rcl's parser and ours follow, reads off/on/yes/no as booleans.
+                raise bad('not a string: an unquoted off, on, yes or no is read as a boolean; '
+                          f"quote it, e.g. -p {self.name}:=\"'off'\", or 'off' in a file")
             if not isinstance(value, str):
                 raise bad('not a string')
             if self.choices and value not in self.choices:
@@ -146,6 +150,17 @@ class ParamSpec:
                 return out
             return [self._number(v, bad, elem) for v in value]
         raise AssertionError(self.kind)
+
+    def validate_ros(self, value: Any, source: str = '') -> Any:
+        """As :meth:`validate`, for a value that arrived as a ROS parameter: there an
+        integer is not a double (rclpy types parameters strictly: write 1.0, not 1)."""
+        elems = value if self.kind == 'double_array' and isinstance(value, (list, tuple)) else [value]
+        if self.kind in ('double', 'double_array') and any(
+                isinstance(v, int) and not isinstance(v, bool) for v in elems):
+            where = f'{source}: ' if source else ''
+            raise ConfigError(f'{where}parameter {self.name} = {value!r} is invalid (an integer; a '
+                              'double needs a decimal point, e.g. 1.0); allowed: ' + self.allowed())
+        return self.validate(value, source)
 
     def _number(self, value, bad, kind=None):
         kind = kind or self.kind
