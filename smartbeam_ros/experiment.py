@@ -20,7 +20,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
 import tempfile
 import time
 import warnings
@@ -59,6 +58,9 @@ class ExperimentResult:
     wall_time_s: float = 0.0
     logs: str | None = None            # where the node logs are (graph runs)
     sim: object | None = field(default=None, repr=False)   # simulation.SimResult (in-process)
+    run_id: str = ''
+    complete: bool | None = None       # the recording holds everything the plant says it must
+    problems: list[str] = field(default_factory=list)     # why it is not complete
 
     @property
     def controller(self) -> str:
@@ -78,8 +80,13 @@ class ExperimentResult:
         if self.metrics is not None:
             out['metrics'] = self.metrics
             out['truncated'] = self.truncated
+        out['complete'] = self.complete
+        out['problems'] = list(self.problems)
+        out['run_id'] = self.run_id
         if self.realtime:
             out['realtime'] = self.realtime
+        if self.logs:
+            out['logs'] = self.logs
         return out
 
 
@@ -116,15 +123,24 @@ def run_in_process(cfg: RunConfig, out: str | None = None, source: str = 'simula
         warnings.simplefilter('ignore', RuntimeWarning)  # overflow of a diverging run
         sim, metrics = simulate_config(cfg)
     result = ExperimentResult(config=cfg, execution='in_process', ok=True, metrics=metrics,
-                              steps=sim.n_samples, sim=sim)
+                              steps=sim.n_samples, sim=sim, complete=True)
     if out:
         from .recordings import write_simulation_bag
-        result.bag = write_simulation_bag(sim, out, cfg.to_dict(source))
+        from .topics import new_run_id
+        result.run_id = new_run_id()
+        run_config = cfg.to_dict(source)
+        run_config['run_id'] = result.run_id
+        result.bag = write_simulation_bag(sim, out, run_config)
     result.wall_time_s = time.monotonic() - t0
     return result
 
 
 # ------------------------------------------------------------- graph
+_START_ALLOWANCE_S = 30.0   # starting four processes and discovery, on a loaded machine
+_SLACK_S = 5.0              # beyond a node's own timeouts before the launcher steps in
+_RECORDER_DRAIN_S = 15.0    # the recorder's drain after the plant's end, and its close
+
+
 def _plant_line_reader(state: dict, n_steps: int, progress: Progress | None):
     def on_plant_line(line: str):
         if line.startswith('stats '):
@@ -137,55 +153,87 @@ def _plant_line_reader(state: dict, n_steps: int, progress: Progress | None):
                 state['k'] = int(line.split()[1].split('/')[0])
             except (IndexError, ValueError):
                 return
+            state['progress_at'] = time.monotonic()
             if progress:
                 progress(state['k'], n_steps)
     return on_plant_line
 
 
-def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
-              timeout: float | None = None, progress: Progress | None = None,
-              extra_params: dict | None = None, keep_logs: str | None = None,
-              realtime_priority: int = 20) -> ExperimentResult:
-    """Run one experiment through the ROS graph and record it in ``out_dir`` (not analysed).
-
-    Raises ConfigError for set-up problems; node failures are reported in the
-    result (``ok`` False, ``errors`` one line per failing node).
-    """
-    from .graph import Graph, ros_env
-    if cfg.duration <= 0:
-        raise ConfigError(f'duration {cfg.duration!r} is invalid; allowed: > 0 s for a recorded run')
+def node_parameters(cfg: RunConfig, out_dir: str, run_id: str, allow_unstable: bool = False,
+                    realtime_priority: int = 20) -> dict:
+    """What the launcher sets on each node of a run, beyond the run's own views."""
+    from .model import MODEL_PARAMS
     lockstep = cfg.mode == 'lockstep'
-    work = tempfile.mkdtemp(prefix='smartbeam_run_')
-    params_file = os.path.join(work, 'params.yaml')
     run_config = cfg.to_dict('graph')
+    run_config['run_id'] = run_id
     # Real time must never block on a slow or dead subscriber: bounded queues (1 s).
     qos_depth = 0 if lockstep else max(int(cfg.sample_rate), 10)
     # In real time the loop's two ends get SCHED_FIFO where the machine allows
     # it, so the recorder and the rest of the machine cannot delay a command.
     priority = 0 if lockstep else realtime_priority
-    extra = {
-        PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.2,
+    plant_model = {k: v for k, v in cfg.plant.items() if k in MODEL_PARAMS}
+    return {
+        PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.2, 'run_id': run_id,
                      'use_sim_time': False, 'qos_depth': qos_depth, 'realtime_priority': priority},
         CONTROLLER_NODE: {'use_sim_time': lockstep, 'qos_depth': qos_depth,
-                          'realtime_priority': priority},
+                          'realtime_priority': priority,
+                          # the run-time stability guard checks on the plant, as the start-up check
+                          'stability.plant_model': json.dumps(plant_model),
+                          'stability.allow_unstable': bool(allow_unstable)},
         DISTURBANCE_NODE: {'use_sim_time': lockstep, 'trigger': 'clock' if lockstep else 'timer',
                            'publish_rate': cfg.sample_rate, 'qos_depth': qos_depth},
         RECORDER_NODE: {'use_sim_time': lockstep, 'output': os.path.abspath(out_dir),
                         'run_config': json.dumps(run_config), 'qos_depth': qos_depth},
     }
+
+
+def _stop_in_order(graph) -> None:
+    """Plant first (it announces the end), then controller and disturbance, the recorder last
+    (it closes the bag with what it has)."""
+    order = (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE, RECORDER_NODE)
+    for name in order:
+        graph.stop([p for p in graph.procs if p.name == name])
+    graph.stop()
+
+
+def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
+              timeout: float | None = None, progress: Progress | None = None,
+              extra_params: dict | None = None, keep_logs: str | None = None,
+              realtime_priority: int = 20, allow_unstable: bool = False) -> ExperimentResult:
+    """Run one experiment through the ROS graph and record it in ``out_dir`` (not analysed).
+
+    Raises ConfigError for set-up problems; node failures are reported in the
+    result (``ok`` False, ``errors`` one line per failing node). The run ends,
+    whatever node dies or whatever message is lost: in lockstep within the
+    plant's step_timeout + 5 s of the last step, in real time within its
+    duration + start_timeout + 5 s (after the processes have started).
+    """
+    from .graph import Graph, ros_env
+    from .topics import new_run_id
+    if cfg.duration <= 0:
+        raise ConfigError(f'duration {cfg.duration!r} is invalid; allowed: > 0 s for a recorded run')
+    lockstep = cfg.mode == 'lockstep'
+    run_id = new_run_id()
+    work = tempfile.mkdtemp(prefix='smartbeam_run_')
+    params_file = os.path.join(work, 'params.yaml')
+    extra = node_parameters(cfg, out_dir, run_id, allow_unstable, realtime_priority)
     for node, values in (extra_params or {}).items():
         extra.setdefault(node, {}).update(values)
     cfg.write_node_params(params_file, extra)
+    log_dir = keep_logs or work
     if keep_logs:
         os.makedirs(keep_logs, exist_ok=True)
-    graph = Graph(ros_env(domain_id), keep_logs or work)
+    graph = Graph(ros_env(domain_id), log_dir)
     n_steps = cfg.n_steps
-    state = {'k': 0}
+    state = {'k': 0, 'progress_at': None}
     args = ['--ros-args', '--params-file', params_file]
     started = time.monotonic()
-    result = ExperimentResult(config=cfg, execution='graph', bag=out_dir)
+    result = ExperimentResult(config=cfg, execution='graph', bag=out_dir, run_id=run_id)
+    plant_p = cfg.plant
+    step_limit = plant_p['step_timeout'] + _SLACK_S
     if timeout is None:
-        timeout = 60.0 + (cfg.duration * (3.0 if not lockstep else 1.0)) + n_steps / 300.0
+        timeout = (_START_ALLOWANCE_S + plant_p['start_timeout'] + _SLACK_S
+                   + (n_steps * step_limit if lockstep else cfg.duration))
     interrupted = False
     finished = set()   # procs still running when a completed run was wound down
     try:
@@ -196,30 +244,45 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
                             on_line=_plant_line_reader(state, n_steps, progress))
         deadline = started + timeout
         while plant.popen.poll() is None:
-            bad = [p for p in graph.failed() if p is not plant]
-            if bad or time.monotonic() > deadline:
+            now = time.monotonic()
+            ended = state.get('stats') is not None   # the plant has announced the end of its run
+            dead = [p for p in graph.procs if p is not plant and p.popen.poll() is not None
+                    and not (ended and p is recorder)]
+            if dead:
+                result.errors.append(', '.join(sorted(p.name for p in dead)) + ' ended before the plant '
+                                     'finished its run')
+                break
+            stalled = (lockstep and not ended and state['progress_at'] is not None
+                       and now - state['progress_at'] > step_limit)
+            if stalled:
+                result.errors.append(f'no step for {now - state["progress_at"]:.0f} s (step '
+                                     f'{state["k"]}); the plant neither stepped nor ended its run')
+                break
+            if now > deadline:
+                result.errors.append(f'run did not finish within {timeout:.0f} s')
                 break
             time.sleep(0.05)
         # The recorder drains and closes by itself after the plant's final status.
-        while recorder.popen.poll() is None and plant.popen.poll() is not None \
-                and time.monotonic() < deadline + 15.0:
-            if graph.failed():
-                break
+        drain_end = time.monotonic() + _RECORDER_DRAIN_S
+        while (recorder.popen.poll() is None and plant.popen.poll() is not None
+               and time.monotonic() < drain_end and not result.errors):
             time.sleep(0.05)
-        if time.monotonic() > deadline:
-            result.errors.append(f'run did not finish within {timeout:.0f} s')
-        elif plant.popen.poll() == 0 and recorder.popen.poll() == 0:
-            finished = {p.name for p in graph.procs if p.popen.poll() is None}
+        if recorder.popen.poll() is None and plant.popen.poll() is not None and not result.errors:
+            result.errors.append(f'recorder_node did not close the bag within {_RECORDER_DRAIN_S:g} s '
+                                 'of the end of the run')
+        if plant.popen.poll() == 0 and recorder.popen.poll() == 0:
+            finished = {p.name for p in graph.alive()}
     except KeyboardInterrupt:
         interrupted = True
         result.errors.append('interrupted')
     finally:
-        graph.stop()
+        _stop_in_order(graph)
     result.wall_time_s = time.monotonic() - started
     result.steps = state['k']
     result.plant_stats = state.get('stats')
-    if result.plant_stats and result.plant_stats.get('realtime'):
-        result.realtime = result.plant_stats['realtime']
+    if result.plant_stats:
+        result.steps = result.plant_stats.get('steps', result.steps)
+        result.realtime = result.plant_stats.get('realtime')
     for p in graph.procs:
         code = p.popen.returncode
         if code == 0:
@@ -228,31 +291,67 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
             # The plant completed and the recorder closed a complete bag before
             # this node was asked to stop: a failure to shut down cleanly does
             # not touch the run's data, but it is reported.
-            if code not in (-signal.SIGINT, 130):
-                result.warnings.append(f'{p.name} did not shut down cleanly after the run '
-                                       f'(exit {code}); the bag is complete')
+            result.warnings.append(f'{p.name} did not shut down cleanly after the run '
+                                   f'(exit {code}); the bag is complete')
             continue
-        # Nodes we stopped with SIGINT exit 0 (or -SIGINT if they were not yet spinning).
-        if code not in (-signal.SIGINT, 130) or p.name in (PLANT_NODE, RECORDER_NODE):
-            result.errors.append(f'{p.name} exited with {code}: {p.tail(3)}')
+        result.errors.append(f'{p.name} exited with {code}: {p.tail(3)}')
     result.ok = not result.errors and not interrupted
-    result.logs = keep_logs or work
-    if result.ok and not keep_logs:
+    if keep_logs:
+        result.logs = keep_logs
         shutil.rmtree(work, ignore_errors=True)
+    elif result.ok:
+        shutil.rmtree(work, ignore_errors=True)
+    else:
+        result.logs = work
+        result.errors.append(f'node logs kept in {work}')
     return result
 
 
 def run_through_graph(cfg: RunConfig, out: str, domain_id: int | None = None,
-                      progress: Progress | None = None, keep_logs: str | None = None) -> ExperimentResult:
-    """:func:`run_graph`, then the bag analysed with the code ``smartbeam analyze`` uses."""
-    result = run_graph(cfg, out, domain_id=domain_id, progress=progress, keep_logs=keep_logs)
+                      progress: Progress | None = None, keep_logs: str | None = None,
+                      allow_unstable: bool = False) -> ExperimentResult:
+    """:func:`run_graph`, then the bag analysed with the code ``smartbeam analyze`` uses;
+    a recording that is not complete makes the run fail, with the reasons."""
+    result = run_graph(cfg, out, domain_id=domain_id, progress=progress, keep_logs=keep_logs,
+                       allow_unstable=allow_unstable)
+    analyse(result, out)
+    return result
+
+
+def analyse(result: ExperimentResult, out: str) -> None:
+    """Metrics, completeness and real-time findings of a recorded run into ``result``."""
     try:
         from .recordings import analyze_bags
         analysis = analyze_bags([out])
-        if analysis.runs:
-            result.metrics = analysis.runs[0].metrics
-            result.truncated = analysis.runs[0].truncated
     except Exception as exc:  # noqa: BLE001 - the bag may be missing when a node failed early
         result.errors.append(f'analysis of {out} failed: {exc}')
         result.ok = False
-    return result
+        return
+    for problem in analysis.problems:
+        if problem.fatal:
+            result.errors.append(problem.message)
+            result.ok = False
+    if not analysis.runs:
+        return
+    run = analysis.runs[0]
+    result.metrics = run.metrics
+    result.truncated = run.truncated
+    result.complete = run.complete
+    result.problems = list(run.problems)
+    if run.complete is not True:
+        result.ok = False
+        result.errors += [f'incomplete recording: {p}' for p in run.problems] or \
+            ['the recording could not be checked for completeness']
+    rt = result.realtime or run.realtime
+    if rt:
+        result.realtime = rt
+        if rt.get('deadline_misses'):
+            result.warnings.append(
+                f'real time: {rt["deadline_misses"]} deadline misses in {rt["steps"]} samples '
+                f'({100 * rt["deadline_miss_fraction"]:.2f} %), latency p99 '
+                f'{rt.get("latency_us_p99", float("nan")):.0f} us')
+        for key, what in (('commands_late', 'commands refused as older than max_command_age'),
+                          ('stale_ticks', 'samples with zero actuation (no fresh command)'),
+                          ('watchdog_trips', 'watchdog trips')):
+            if rt.get(key):
+                result.warnings.append(f'real time: {rt[key]} {what}')

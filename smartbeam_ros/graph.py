@@ -3,8 +3,10 @@
 Executables are looked up as `ros2 run smartbeam_ros <exe>` does
 (``locations.find_executable``). Every process a :class:`Graph` starts is
 stopped by it (SIGINT first, SIGKILL after a grace period), and only those
-processes, by their pid. Which nodes a run starts, and when it is over, is
-the application layer's business (``experiment``).
+processes, by their pid. Each one is also told by the kernel when its
+parent dies (PR_SET_PDEATHSIG: SIGTERM), so nodes never outlive a launcher
+that was killed. Which nodes a run starts, and when it is over, is the
+application layer's business (``experiment``).
 """
 from __future__ import annotations
 
@@ -16,6 +18,16 @@ import time
 from dataclasses import dataclass
 
 from .locations import find_executable
+
+
+def _die_with_parent() -> None:
+    """In the child, before exec: SIGTERM when the parent thread goes (Linux prctl)."""
+    import ctypes
+    PR_SET_PDEATHSIG = 1
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass  # not Linux: the launcher's own signal handling still stops them
 
 
 def ros_env(domain_id: int | None = None) -> dict[str, str]:
@@ -59,7 +71,7 @@ class Graph:
         cmd = [find_executable(exe)] + node_args
         popen = subprocess.Popen(cmd, env=self.env, stdout=subprocess.PIPE if on_line else log,
                                  stderr=log, stdin=subprocess.DEVNULL, text=True,
-                                 start_new_session=True)
+                                 start_new_session=True, preexec_fn=_die_with_parent)
         proc = Proc(name, popen, log_path)
         self.procs.append(proc)
         if on_line:
@@ -73,6 +85,9 @@ class Graph:
 
     def failed(self) -> list[Proc]:
         return [p for p in self.procs if p.popen.poll() not in (None, 0)]
+
+    def alive(self) -> list[Proc]:
+        return [p for p in self.procs if p.popen.poll() is None]
 
     def stop(self, procs=None, grace: float = 5.0) -> None:
         procs = [p for p in (procs or self.procs) if p.popen.poll() is None]

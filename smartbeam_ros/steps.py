@@ -35,13 +35,18 @@ class Refused(Exception):
         self.kind = kind
 
 
+UNKNOWN_NODE = '_NODE_NAME_UNKNOWN_'
+LIVE_WINDOW_S = 1.0
+
+
 class PeerFilter:
     """The publishers an input accepts: those of the expected node, by GID.
 
     ``gids`` is refreshed from graph discovery (``update``) whenever the graph
     changes or an unknown GID appears, so a restarted or replacement peer is
-    accepted. Two live publishers of the expected node on one topic are an
-    error (``conflict``), since it is then unknown which one drives the beam.
+    accepted. Two live publishers of the expected node on one topic (both
+    sending within LIVE_WINDOW_S) are an error (``conflict``), since it is
+    then unknown which one drives the beam.
     """
 
     def __init__(self, topic: str, expected: str):
@@ -50,21 +55,45 @@ class PeerFilter:
         self.gids: dict[bytes, str] = {}      # accepted GID -> node name
         self.foreign: dict[str, int] = {}     # source name -> refused messages
         self.names: dict[bytes, str] = {}     # any GID seen in the graph -> node name
+        self.prefixes: dict[bytes, str] = {}  # participants known to host the expected node
+        self.last_heard: dict[bytes, float] = {}  # participant -> time of its last message
         self.conflict: str | None = None
 
     def update(self, endpoints) -> None:
-        """``endpoints``: (node name, namespace, gid bytes) of every publisher on the topic."""
-        accepted, names = {}, {}
+        """``endpoints``: (node name, namespace, gid bytes) of every publisher on the topic.
+
+        Discovery can know an endpoint before it knows the node it belongs to
+        (the node name is then _NODE_NAME_UNKNOWN_, for seconds on a loaded
+        machine); such an endpoint is accepted when another endpoint of the
+        same participant (the GID's 12-byte prefix: one process here) belongs
+        to the expected node.
+        """
+        accepted, names, unresolved = {}, {}, []
         for name, namespace, gid in endpoints:
             full = (namespace.rstrip('/') + '/' + name) if namespace else '/' + name
             names[gid] = full
-            if self.expected in (name, full.lstrip('/')):
+            if name == UNKNOWN_NODE:
+                unresolved.append(gid)
+            elif self.expected in (name, full.lstrip('/')):
                 accepted[gid] = full
+        prefixes = {gid[:12]: full for gid, full in accepted.items()}
+        prefixes.update(self.prefixes)
+        for gid in unresolved:
+            if gid[:12] in prefixes:
+                accepted[gid] = names[gid] = prefixes[gid[:12]]
+        self.prefixes = {gid[:12]: full for gid, full in accepted.items()}
         self.gids, self.names = accepted, names
-        self.conflict = None
-        if len(accepted) > 1:
-            self.conflict = (f'{len(accepted)} publishers on {self.topic} claim to be '
-                             f'{self.expected}: ' + ', '.join(sorted(accepted.values())))
+
+    def heard(self, gid: bytes, now: float) -> None:
+        """An accepted message: two participants of the expected node both sending within
+        LIVE_WINDOW_S is a conflict (a dead one, still listed by discovery, is not)."""
+        self.last_heard[gid[:12]] = now
+        live = [p for p, t in self.last_heard.items() if now - t <= LIVE_WINDOW_S]
+        if len(live) > 1 and self.conflict is None:
+            names = sorted({f'{self.prefixes.get(p, self.expected)} (participant {p.hex()[:12]})'
+                            for p in live})
+            self.conflict = (f'two live publishers on {self.topic} claim to be {self.expected}: '
+                             + ' and '.join(names))
 
     def source(self, gid: bytes) -> str:
         return self.names.get(gid, 'an unknown publisher (gid ' + gid.hex()[:12] + ')')

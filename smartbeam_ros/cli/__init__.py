@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
 from ..params import ConfigError
@@ -36,9 +37,20 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum, frame):
+    # SIGTERM (timeout, systemd, CI runners) and SIGHUP (a closed terminal) stop a command
+    # the way Ctrl-C does: every process it started is stopped, outputs are closed.
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    import threading
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            previous[sig] = signal.signal(sig, _interrupt)
     try:
         return int(args.handler(args) or 0)
     except ConfigError as exc:
@@ -47,4 +59,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print(f'smartbeam {args.command}: interrupted', file=sys.stderr)
         return 130
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 

@@ -33,14 +33,22 @@ def run(args) -> int:
     check_stable(cfg, args.allow_unstable, 'run')
     out = prepare_output(args.out, args.overwrite)
     show = None if args.json else progress_printer(f'{cfg.controller}/{cfg.disturbance}', sys.stderr)
-    result = run_through_graph(cfg, out, args.domain_id, show, args.keep_logs)
+    result = run_through_graph(cfg, out, args.domain_id, show, args.keep_logs,
+                               allow_unstable=args.allow_unstable)
     report = result.to_dict()
     if args.json:
         print(dump_json(report))
     else:
         if result.metrics:
             print_metrics(report, sys.stdout)
-        print(f'bag: {out}')
+        if result.realtime:
+            rt = result.realtime
+            print(f"real time: {rt.get('deadline_misses', 0)} deadline misses in {rt.get('steps')} "
+                  f"samples ({100 * rt.get('deadline_miss_fraction', 0.0):.2f} %), latency p50 "
+                  f"{rt.get('latency_us_p50', float('nan')):.0f} us, p99 "
+                  f"{rt.get('latency_us_p99', float('nan')):.0f} us")
+        state = {True: 'complete', False: 'INCOMPLETE', None: 'not checked'}[result.complete]
+        print(f'bag: {out} ({state}{", truncated" if result.truncated else ""})')
     for warning in result.warnings:
         print(f'smartbeam run: warning: {warning}', file=sys.stderr)
     for err in result.errors:

@@ -170,7 +170,7 @@ class FastSpinner:
         self.service_period_ns = int(service_period * 1e9)
         self._last_service = 0
         self._info = [_wants_info(s.callback) for s in self.subs]
-        self.on_batch = on_batch  # called after every wait that took messages
+        self.on_batch = on_batch  # called after messages may have been taken
 
     def __enter__(self):
         return self
@@ -216,6 +216,10 @@ class FastSpinner:
         if now - self._last_service >= self.service_period_ns and ctx.ok():
             self._last_service = now
             self.executor.spin_once(timeout_sec=0.0)
+            # The executor waits on every entity of the node, the hot subscriptions
+            # too: a message it took must be answered as well.
+            if self.on_batch is not None:
+                self.on_batch()
 
     def spin(self, until=lambda: False) -> None:
         while running(self.node) and not until():

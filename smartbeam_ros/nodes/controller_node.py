@@ -1,28 +1,39 @@
 """controller_node: PD or PSMC+AAC (or off) on the measured sensor voltages.
 
-Subscribes /beam/sensor_voltage, answers every sample with exactly one
-/beam/actuator_voltage message (and one /beam/controller_diagnostics row:
-proxy error, sliding force, compensator output, saturation, modal command).
-The control law is controllers.ModalController with the node's own copy of
-the beam model, so a mismatched model is a parameter file away.
+Takes /beam/sensor_voltage from the plant's publishers only (``peers.plant``,
+by GID), answers each sample with one /beam/actuator_voltage message and one
+/beam/controller_diagnostics row (proxy error, sliding force, compensator,
+saturation, modal command), both tagged with the sample they answer. When
+several samples are queued (real time under load), it computes from the
+newest and skips the older ones, so it never acts on stale data. The control
+law is controllers.ModalController with the node's own copy of the beam model.
 
 ``controller_type`` and every gain can be set while running through the
-standard parameter service; a change is validated as a whole (rejected with
-a reason, old value kept) and takes effect at the next sample. Switching
-``controller_type`` resets the new law's state (proxy at the measured
-position, AAC weights zero); gain changes keep the state.
+standard parameter service; a change is validated as a whole, including the
+stability of the sampled closed loop (on the plant's model given in
+``stability.plant_model``, else on the controller's own, and saying which),
+rejected with a reason (old value kept) or logged with the sample it takes
+effect at. Switching ``controller_type`` resets the new law's state.
+
+Safe state: on an emergency stop it commands zero from then on; when it is
+stopped (SIGINT, SIGTERM, SIGHUP, its parent gone) it sends one zero command
+(tagged with the sample after the last one it answered) before it exits.
 """
 from __future__ import annotations
 
+import json
 import sys
 
 import numpy as np
 
 from .. import topics
 from ..node_params import CONTROLLER_NODE, node_table
+from ..params import ConfigError
 from ..qos import data_qos
-from .common import (ArrayPublisher, DropCounter, FastSpinner, apply_realtime_priority, declare_specs,
-                     finite_array, install_validator, run_node)
+from .common import FastSpinner, apply_realtime_priority, run_node
+from .estop import EmergencyStop
+from .parameters import install_validator, make_node
+from .tagged import TaggedInput, TaggedPublisher
 
 SUMMARY = ('Modal vibration controller (off, pd, psmc_aac): sensor voltages in, actuator '
            'voltages out, one answer per sample.')
@@ -34,53 +45,135 @@ def controller_specs():
 
 class ControllerNode:
     def __init__(self, argv):
-        from rclpy.node import Node
         from std_msgs.msg import Float64MultiArray
         from ..controllers import ModalController
         from ..model import BeamModel
 
-        self.node = node = Node(CONTROLLER_NODE)
         self.specs = controller_specs()
-        p = declare_specs(node, self.specs)
+        self.node, p = make_node(CONTROLLER_NODE, argv, self.specs)
+        node = self.node
         self.model = BeamModel(p, source=CONTROLLER_NODE)
-        self.controller = ModalController(self.model, p, 1.0 / p['sample_rate'])
-        install_validator(node, self.specs, check=self.controller.validate_changes,
-                          apply=self.controller.set_params)
+        self.T = 1.0 / p['sample_rate']
+        self.controller = ModalController(self.model, p, self.T)
+        self.allow_unstable = p['stability.allow_unstable']
+        self.plant_model, self.checked_on = self._plant_model(p['stability.plant_model'])
+        reason = self._stability_problem(self.controller.params)
+        if reason:
+            raise ConfigError(reason)
+        install_validator(node, self.specs, check=self._check, apply=self._apply)
         self.Ns, self.Na = self.model.n_sensors, self.model.n_actuators
         self.N = self.model.n_modes
         qos = data_qos(p['qos_depth'])
-        self.act_pub = ArrayPublisher(node, topics.ACTUATOR,
-                                      topics.layout(topics.ACTUATOR, n_actuators=self.Na), qos)
-        self.diag_pub = ArrayPublisher(node, topics.DIAGNOSTICS,
-                                       topics.layout(topics.DIAGNOSTICS, n_modes=self.N), qos)
-        self.drops = DropCounter(node, topics.SENSOR)
-        self.failures = DropCounter(node, topics.ACTUATOR, what='control step failed for')
-        self.sub = node.create_subscription(Float64MultiArray, topics.SENSOR, self._on_sensor, qos)
+        self.act_pub = TaggedPublisher(node, topics.ACTUATOR,
+                                       topics.layout(topics.ACTUATOR, n_actuators=self.Na), qos)
+        self.diag_pub = TaggedPublisher(node, topics.DIAGNOSTICS,
+                                        topics.layout(topics.DIAGNOSTICS, n_modes=self.N), qos)
+        self.sensor = TaggedInput(node, topics.SENSOR, self.Ns, p['peers.plant'])
+        self.sub = node.create_subscription(Float64MultiArray, topics.SENSOR, self._on_sensor, qos,
+                                            raw=True)
+        self.estop = EmergencyStop(node, self._on_estop)
+        self.stopped = False
+        self.pending = None            # the newest sample of the current batch
+        self.last = None               # (k, run) of the last sample answered
+        self.skipped = 0
         self.steps = 0
         apply_realtime_priority(node, p['realtime_priority'])
-        node.get_logger().info(f'controller_type = {self.controller.controller_type}')
+        node.get_logger().info(f'controller_type = {self.controller.controller_type}; stability '
+                               f'checks on {self.checked_on}')
 
+    # ------------------------------------------------------------ stability guard
+    def _plant_model(self, text: str):
+        from ..model import BeamModel
+        if not text:
+            return self.model, "the controller's own model (no stability.plant_model given)"
+        try:
+            params = json.loads(text)
+            if not isinstance(params, dict):
+                raise ValueError('not a JSON object')
+            return BeamModel(params, source=f'{CONTROLLER_NODE} stability.plant_model'), "the plant's model"
+        except (ValueError, ConfigError) as exc:
+            raise ConfigError(f'{CONTROLLER_NODE}: parameter stability.plant_model is invalid ({exc}); '
+                              "allowed: a JSON object of the plant's beam.*, piezo.*, load.* "
+                              'parameters, or empty') from None
+
+    def _stability_problem(self, params) -> str | None:
+        from ..controllers import closed_loop_spectral_radius
+        if self.allow_unstable:
+            return None
+        rho = closed_loop_spectral_radius(self.plant_model, self.model, params, self.T)
+        if rho is None or rho < 1.0:
+            return None
+        kind = params['controller_type']
+        names = ('pd.kp', 'pd.kd') if kind == 'pd' else ('psmc.kchi', 'psmc.kd')
+        return (f'{CONTROLLER_NODE}: {names[0]} = {params[names[0]]!r}, {names[1]} = {params[names[1]]!r} '
+                f'({kind}) at {1.0 / self.T:g} Hz give an unstable sampled loop (spectral radius '
+                f'{rho:.4g} >= 1, checked on {self.checked_on}); allowed: gains with spectral radius '
+                '< 1, or stability.allow_unstable')
+
+    def _check(self, changes):
+        merged = self.controller.validate_changes(changes)
+        reason = self._stability_problem(merged)
+        if reason:
+            raise ConfigError(reason)
+
+    def _apply(self, changes):
+        self.controller.set_params(changes)
+        nxt = 0 if self.last is None else self.last[0] + 1
+        self.node.get_logger().info(f'parameter change accepted, in effect from sample {nxt}: '
+                                    + ', '.join(f'{k} = {v!r}' for k, v in changes.items()))
+
+    # ------------------------------------------------------------ samples
     def spin(self):
-        with FastSpinner(self.node, [self.sub]) as spinner:
+        with FastSpinner(self.node, [self.sub], on_batch=self._answer) as spinner:
             spinner.spin()
 
-    def _on_sensor(self, msg):
-        v_s = finite_array(msg.data, self.Ns)
-        if v_s is None:
-            self.drops.drop(f'expected {self.Ns} finite values, got {len(msg.data)}')
-            return
+    def _on_sensor(self, raw, info):
         try:
-            v_a = self.controller.step(np.asarray(v_s))
-        except ValueError as exc:
-            # An unstable loop overflowing: command zero rather than NaN or
-            # nothing (in lockstep the plant waits for an answer).
-            self.failures.drop(f'{exc}; sent zero actuation')
+            v_s, k, run, _, _ = self.sensor.take(raw, info)
+        except Exception as exc:  # steps.Refused: counted, never used
+            self.sensor.refuse(exc)
+            return
+        if self.pending is not None:
+            self.skipped += 1  # an older sample in the same batch: computing on it would be stale
+        self.pending = (np.asarray(v_s), k, run)
+
+    def _answer(self):
+        if self.pending is None:
+            return
+        v_s, k, run = self.pending
+        self.pending = None
+        if self.stopped:
             v_a = np.zeros(self.Na)
-        self.act_pub.publish(v_a)
-        d = self.controller.last_diagnostics
-        self.diag_pub.publish(np.concatenate([np.asarray(d[row], dtype=float)
-                                              for row in topics.DIAGNOSTIC_ROWS]))
+        else:
+            try:
+                v_a = self.controller.step(v_s)
+            except ValueError as exc:
+                # An unstable loop overflowing: command zero rather than NaN or
+                # nothing (in lockstep the plant waits for an answer).
+                self.sensor.drops.drop(f'control step failed ({exc}); sent zero actuation', 'failed')
+                v_a = np.zeros(self.Na)
+        self.act_pub.publish(v_a, k, run)
+        self.diag_pub.publish(self.controller.last_diagnostics_array.ravel(), k, run)
+        self.last = (k, run)
         self.steps += 1
+
+    def _on_estop(self, request: dict):
+        self.stopped = True
+        self.node.get_logger().error(f'emergency stop from {request.get("source")}: '
+                                     f'{request.get("reason")}; commanding zero')
+
+    def close(self):
+        # The safe state: one zero command for the sample after the last one answered.
+        if self.last is not None and self.node.context.ok():
+            k, run = self.last
+            self.act_pub.publish(np.zeros(self.Na), k + 1, run)
+            try:
+                from rclpy.duration import Duration
+                self.act_pub.publisher.wait_for_all_acked(Duration(seconds=1.0))
+            except Exception:  # noqa: BLE001 - best effort at shutdown
+                pass
+        if self.skipped:
+            self.node.get_logger().info(f'{self.skipped} stale sensor samples skipped')
 
 
 def main(argv=None):

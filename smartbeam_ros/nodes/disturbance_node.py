@@ -1,23 +1,38 @@
 """disturbance_node: the force h(t) on /beam/disturbance (impulse, sine or none).
 
-trigger = clock (lockstep): one value per /clock tick, h evaluated at exactly
-the tick's time, so the graph sees the same h(k) as the in-process
-simulation. trigger = timer (real time): a wall-clock loop at publish_rate,
-t measured from the first tick; the plant holds the newest value.
-The force law itself is disturbance.Disturbance; its parameters can be
-changed while running (validated, then used from the next value on).
+Its time base is the plant's: t = 0 is the plant's sample 0 in every mode, and
+each value is tagged with the sample k it is for (h(t_k), t_k =
+simulation.sample_time_ns(k, rate)), so the recorded /beam/disturbance lines
+up with the samples it acted on. The run id, the rate and (in real time) the
+wall-clock time of sample 0 come from the plant's latched 'running' status;
+nothing is published before it, and publishing stops when the plant's run
+ends.
+
+trigger = clock (lockstep): one value per /clock tick of the plant, for the
+sample whose time the tick carries. trigger = timer (real time): h(t_k) is
+published one sample period ahead of sample k (the plant applies it at the
+tick that ends sample k). The force law itself is disturbance.Disturbance;
+its parameters can be changed while running (validated, then used from the
+next value on).
 """
 from __future__ import annotations
 
+import json
 import sys
 import time
 
 from .. import topics
 from ..node_params import DISTURBANCE_NODE, node_table
-from ..qos import data_qos
-from .common import ArrayPublisher, FastSpinner, declare_specs, install_validator, run_node
+from ..qos import data_qos, latched_qos
+from ..simulation import sample_time_ns
+from ..steps import PeerFilter
+from .common import FastSpinner, run_node, running
+from .parameters import install_validator, make_node
+from .tagged import Drops, TaggedPublisher
 
 SUMMARY = 'Disturbance force h(t) (impulse, sine, none) for the beam, per /clock tick or on a timer.'
+
+_ENDED = ('done', 'failed', 'stopped')
 
 
 def disturbance_specs():
@@ -26,43 +41,118 @@ def disturbance_specs():
 
 class DisturbanceNode:
     def __init__(self, argv):
-        from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
-        from ..disturbance import Disturbance, DISTURBANCE_PARAMS
+        from std_msgs.msg import String
+        from ..disturbance import DISTURBANCE_PARAMS, Disturbance
 
-        self.node = node = Node(DISTURBANCE_NODE)
         self.specs = disturbance_specs()
-        self.p = declare_specs(node, self.specs)
+        self.node, self.p = make_node(DISTURBANCE_NODE, argv, self.specs)
+        node = self.node
         self._Disturbance = Disturbance
         self._force_names = set(DISTURBANCE_PARAMS)
         self.disturbance = Disturbance(self.p)
         install_validator(node, self.specs, check=self._check, apply=self._apply)
         qos = data_qos(self.p['qos_depth'])
-        self.pub = ArrayPublisher(node, topics.DISTURBANCE, topics.layout(topics.DISTURBANCE), qos)
+        self.pub = TaggedPublisher(node, topics.DISTURBANCE, topics.layout(topics.DISTURBANCE), qos)
+        self.plant = PeerFilter(topics.CLOCK, self.p['peers.plant'])
+        self.clock_drops = Drops(node, topics.CLOCK)
+        self.run: dict | None = None     # the plant's 'running' status
+        self._early: list[int] = []      # /clock ticks that arrived before it
+        self.subs = []
         if self.p['trigger'] == 'clock':
-            self.sub = node.create_subscription(Clock, topics.CLOCK, self._on_clock, qos)
+            self.subs.append(node.create_subscription(Clock, topics.CLOCK, self._on_clock, qos))
+        self.status_sub = node.create_subscription(String, topics.PLANT_STATUS, self._on_status,
+                                                   latched_qos())
+        self._next_peer_refresh = 0.0
         node.get_logger().info(f'disturbance: {self.disturbance.describe()}')
 
-    def spin(self):
-        if self.p['trigger'] == 'clock':
-            with FastSpinner(self.node, [self.sub]) as spinner:
-                spinner.spin()
+    # ------------------------------------------------------------ the plant's run
+    def _on_status(self, msg):
+        try:
+            status = json.loads(msg.data)
+        except ValueError:
             return
-        # Wall-clock loop with absolute deadlines (an rclpy timer through the
-        # executor costs more and drifts); services are still served.
-        period = int(round(1e9 / self.p['publish_rate']))
-        t0 = next_tick = time.monotonic_ns()
-        with FastSpinner(self.node, []) as spinner:
-            while self.node.context.ok():
-                now = time.monotonic_ns()
-                if now < next_tick:
-                    spinner.spin_once((next_tick - now) / 1e9)
-                    continue
-                self.pub.publish([self.disturbance.value((now - t0) * 1e-9)])
-                next_tick += period
-                if now - next_tick > 10 * period:
-                    next_tick = now + period  # overrun: no catch-up burst
+        if not isinstance(status, dict):
+            return
+        if status.get('state') == 'running':
+            self.run = status
+            self._k_next = 0
+            early, self._early = self._early, []
+            for t_ns in early:  # ticks that came before the status did (topics are not ordered)
+                self._on_tick(t_ns)
+        elif status.get('state') in _ENDED and self.run and status.get('run') == self.run.get('run'):
+            self.run = None  # the run is over: publish nothing more
 
+    def _publish(self, k: int) -> None:
+        rate = float(self.run['rate'])
+        t = sample_time_ns(k, rate) * 1e-9
+        self.pub.publish([self.disturbance.value(t)], k, self.run['run'])
+
+    # ------------------------------------------------------------ lockstep
+    def _on_clock(self, msg, info):
+        gid = bytes(info['publisher_gid']['data'])
+        if not self.plant.accepts(gid):
+            self._refresh_peers()
+            if not self.plant.accepts(gid):
+                name = self.plant.refuse(gid)
+                self.clock_drops.drop(f'from foreign publisher {name}', 'foreign')
+                return
+        t_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        if self.run is None:
+            if len(self._early) < 1000:
+                self._early.append(t_ns)
+            return
+        self._on_tick(t_ns)
+
+    def _on_tick(self, t_ns: int) -> None:
+        rate = float(self.run['rate'])
+        k = int(round(t_ns * rate / 1e9))
+        if sample_time_ns(k, rate) != t_ns:
+            self.clock_drops.drop(f'{t_ns} ns is not a sample time at {rate:g} Hz', 'not a sample')
+            return
+        self._publish(k)
+
+    def _refresh_peers(self):
+        now = time.monotonic()
+        if now < self._next_peer_refresh:
+            return
+        self._next_peer_refresh = now + 0.2
+        infos = self.node.get_publishers_info_by_topic(topics.CLOCK)
+        self.plant.update((i.node_name, i.node_namespace, bytes(i.endpoint_gid)) for i in infos)
+
+    # ------------------------------------------------------------ loops
+    def spin(self):
+        with FastSpinner(self.node, self.subs) as spinner:
+            if self.p['trigger'] == 'clock':
+                while running(self.node):
+                    spinner.spin_once(0.05)
+                    if self.run is None:
+                        self._refresh_peers()
+                return
+            self._spin_timer(spinner)
+
+    def _spin_timer(self, spinner):
+        # Absolute deadlines on the plant's clock: h(k) one period ahead of sample k.
+        while running(self.node):
+            if self.run is None:
+                spinner.spin_once(0.05)
+                continue
+            rate = float(self.run['rate'])
+            period = 1e9 / rate
+            k = self._k_next
+            n = self.run.get('n_steps')
+            if n is not None and k >= n:
+                spinner.spin_once(0.05)
+                continue
+            due = int(self.run['t0_wall_ns'] + (k - 1) * period)
+            wait = due - time.time_ns()
+            if wait > 0:
+                spinner.spin_once(wait / 1e9)
+                continue
+            self._publish(k)
+            self._k_next = k + 1
+
+    # ------------------------------------------------------------ parameters
     def _candidate(self, changes):
         merged = dict(self.p)
         merged.update(changes)
@@ -74,10 +164,6 @@ class DisturbanceNode:
     def _apply(self, changes):
         self.disturbance = self._candidate(changes)
         self.p.update(changes)
-
-    def _on_clock(self, msg):
-        t = (msg.clock.sec * 1_000_000_000 + msg.clock.nanosec) * 1e-9
-        self.pub.publish([self.disturbance.value(t)])
 
 
 def main(argv=None):

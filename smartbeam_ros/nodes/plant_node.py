@@ -1,110 +1,144 @@
 """plant_node: the Galerkin modal beam as a stand-in for the rig (a DAQ driver
-could replace it on the same topics).
+could replace it on the same topics: docs/plant-contract.md).
 
-Publishes /beam/sensor_voltage (v_s = alpha q) and /beam/modal_state
-([q; qdot]); in lockstep also /clock. Subscribes /beam/actuator_voltage and
-/beam/disturbance. The state advances with the exact ZOH matrices of
-model.BeamModel.discretize, as in simulation.simulate.
+Publishes /beam/sensor_voltage (v_s), /beam/modal_state ([q; qdot]) and, after
+each step, /beam/applied_voltage (what its amplifier applied over the
+sample), every message tagged with its sample index k and the run id; in
+lockstep also /clock. Takes /beam/actuator_voltage and /beam/disturbance only
+from the publishers of its peers (``peers.controller``, ``peers.disturbance``,
+matched by GID from graph discovery); anything else is counted per source
+and never applied. The state advances with simulation.DiscretePlant, the
+same code as the in-process simulation (exact ZOH, amplifier, sensor stage).
 
-lockstep: sample k is published, then the plant waits for exactly one
-actuator and one disturbance message (reliable, keep-all: the n-th message on
-each topic belongs to sample n) before it advances to k+1. A node that does
-not answer within ``step_timeout`` ends the run with an error naming it.
+lockstep: sample k is published, then the plant waits for the command and
+the disturbance tagged k; each input must deliver k = 0, 1, 2, ... exactly
+once (steps.LockstepInput): a duplicate or another run's message is refused,
+a lost or reordered one ends the run with an error naming the step, the
+topic and the source. A node that does not answer within ``step_timeout``
+ends the run with an error naming it. Before the run is announced done, every
+subscriber has acknowledged the plant's samples (nothing lost in lockstep).
 
-realtime: a wall-clock loop at the sample rate. Each period, the plant
-advances holding the newest actuator command that arrived before the tick
-(zero-order hold); a command for step k that had not arrived by tick k+1 is a
-deadline miss. A watchdog zeroes the actuation after ``watchdog_timeout``
-without commands and lifts it when they return.
+realtime: a wall-clock loop at the sample rate, sample 0 at the t0 the
+'running' status announces (the disturbance node aligns its h(t_k) to it).
+At the tick that ends sample k the plant applies the newest command, if the
+sample it answers is at most ``max_command_age`` samples old (older ones are
+refused as late; a held command that grows older gives zero), and h(k) as
+tagged (held from the sample before when it is missing, and counted). A
+deadline miss is a sample whose command had not arrived by the next tick.
+A watchdog zeroes the actuation after ``watchdog_timeout`` without commands.
 
-The run's end (or failure) is announced on /beam/plant_status (latched JSON),
-so the recorder can drain and close its bag.
+Safe state: on divergence (the deflection bound, safety.max_deflection), an
+emergency stop (/beam/emergency_stop, topic or service) and a stop signal,
+the amplifier output goes to zero and the run ends (failed or stopped).
+The run's start and end are announced on /beam/plant_status (latched JSON).
 """
 from __future__ import annotations
 
 import json
 import sys
 import time
-from collections import deque
 
 import numpy as np
 
 from .. import topics
 from ..node_params import PLANT_NODE, node_table
+from ..params import ConfigError
 from ..qos import data_qos, latched_qos
 from ..simulation import DiscretePlant, sample_time_ns
-from .common import (ArrayPublisher, DropCounter, FastSpinner, apply_realtime_priority, declare_specs,
-                     finite_array, install_validator, run_node)
-
-STATUS_TOPIC = '/beam/plant_status'
-RECORDER_STATUS_TOPIC = '/beam/recorder_status'
+from ..steps import LockstepInput, RealtimeLoopStats, Refused, StepError
+from .common import STOP_REASON, FastSpinner, apply_realtime_priority, run_node, running
+from .estop import EmergencyStop
+from .parameters import install_validator, make_node
+from .tagged import TaggedInput, TaggedPublisher
 
 SUMMARY = ('Galerkin modal beam with piezo patches: publishes sensor voltages and the modal '
            'state, applies actuator voltages and the disturbance (lockstep or real time).')
+
+_RT_START_DELAY_S = 0.2   # real time: sample 0 this long after 'running' is announced
+_MAX_LOOKAHEAD = 100_000  # a disturbance value more samples ahead than this is bogus
+
 
 def plant_specs():
     return node_table(PLANT_NODE)
 
 
+def _run_id(text: str) -> str:
+    if not text:
+        return topics.new_run_id()
+    if topics.parse_sample_label(topics.sample_label(0, text)) is None:
+        raise ConfigError(f'{PLANT_NODE}: parameter run_id = {text!r} is invalid; allowed: '
+                          'letters, digits, _ and -')
+    return text
+
+
 class PlantNode:
     def __init__(self, argv):
         import rclpy
-        from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
         from std_msgs.msg import Float64MultiArray, String
         from ..model import BeamModel
 
-        self.node = node = Node(PLANT_NODE)
         self.specs = plant_specs()
-        p = declare_specs(node, self.specs)
+        self.node, p = make_node(PLANT_NODE, argv, self.specs)
+        node = self.node
         self.p = p
         self.model = BeamModel(p, source=PLANT_NODE)
         self.rate = p['sample_rate']
-        self.plant = DiscretePlant(self.model, self.rate)
+        self.plant = DiscretePlant(self.model, self.rate, p, source=PLANT_NODE)
         self.N, self.Na, self.Ns = self.model.n_modes, self.model.n_actuators, self.model.n_sensors
         self.n_steps = int(round(p['duration'] * self.rate)) if p['duration'] > 0 else None
         self.lockstep = p['mode'] == 'lockstep'
+        self.run = _run_id(p['run_id'])
         install_validator(node, self.specs, apply=self._apply)
 
         self.k = 0
         self.exit_code = 0
         self.done = False
+        self.final: dict | None = None
         qos = data_qos(p['qos_depth'])
-        self.sensor_pub = ArrayPublisher(node, topics.SENSOR,
-                                         topics.layout(topics.SENSOR, n_sensors=self.Ns), qos)
-        self.state_pub = ArrayPublisher(node, topics.MODAL_STATE,
-                                        topics.layout(topics.MODAL_STATE, n_modes=self.N), qos)
+        self.sensor_pub = TaggedPublisher(node, topics.SENSOR,
+                                          topics.layout(topics.SENSOR, n_sensors=self.Ns), qos)
+        self.state_pub = TaggedPublisher(node, topics.MODAL_STATE,
+                                         topics.layout(topics.MODAL_STATE, n_modes=self.N), qos)
+        self.applied_pub = TaggedPublisher(node, topics.APPLIED,
+                                           topics.layout(topics.APPLIED, n_actuators=self.Na), qos)
         self.clock_pub = node.create_publisher(Clock, topics.CLOCK, qos) if self.lockstep else None
         self._clock_msg = Clock()
-        self.status_pub = node.create_publisher(String, STATUS_TOPIC, latched_qos())
+        self.status_pub = node.create_publisher(String, topics.PLANT_STATUS, latched_qos())
         self._String = String
-        self.act_drops = DropCounter(node, topics.ACTUATOR)
-        self.dist_drops = DropCounter(node, topics.DISTURBANCE)
-        self.act_queue: deque = deque()
-        self.dist_queue: deque = deque()
-        self.act_sub = node.create_subscription(Float64MultiArray, topics.ACTUATOR, self._on_actuator, qos)
+        self.act = TaggedInput(node, topics.ACTUATOR, self.Na, p['peers.controller'])
+        self.dist = TaggedInput(node, topics.DISTURBANCE, 1, p['peers.disturbance'])
+        self.act_sub = node.create_subscription(Float64MultiArray, topics.ACTUATOR, self._on_actuator,
+                                                qos, raw=True)
         self.dist_sub = node.create_subscription(Float64MultiArray, topics.DISTURBANCE,
-                                                 self._on_disturbance, qos)
+                                                 self._on_disturbance, qos, raw=True)
+        self.estop = EmergencyStop(node, self._on_estop, serve=True)
         self.recorder_ready = not p['wait_for_recorder']
         if p['wait_for_recorder']:
-            self.rec_sub = node.create_subscription(String, RECORDER_STATUS_TOPIC, self._on_recorder,
+            self.rec_sub = node.create_subscription(String, topics.RECORDER_STATUS, self._on_recorder,
                                                     latched_qos())
-        # real-time bookkeeping
+        # lockstep: values by sample index
+        self.act_steps = LockstepInput(topics.ACTUATOR, self.run)
+        self.dist_steps = LockstepInput(topics.DISTURBANCE, self.run)
+        # real time: per-sample bookkeeping
         cap = self.n_steps if self.n_steps else 1 << 20
-        self.sent_ns = np.zeros(cap, dtype=np.int64)
-        self.latency_ns = np.full(cap, -1, dtype=np.int64)
-        self.n_actuator = 0
-        self.deadline_misses = 0
-        self.watchdog_trips = 0
+        self.rt = RealtimeLoopStats(cap, p['max_command_age'])
         self.v_hold = np.zeros(self.Na)
+        self.k_hold = -1
+        self.h_values: dict[int, float] = {}
         self.h_hold = 0.0
+        self.h_missing = 0
+        self.stale_ticks = 0
         self.last_cmd_ns = None
         self.watchdog_active = False
+        self.watchdog_trips = 0
         self._loop_started = None
+        self._t0_ns = None
         apply_realtime_priority(node, p['realtime_priority'])
         node.get_logger().info(
-            f'{self.N} modes, {self.Na} actuators, {self.Ns} sensors, {p["mode"]} at {self.rate:g} Hz; '
-            'waiting for controller, disturbance' + (' and recorder' if p['wait_for_recorder'] else ''))
+            f'{self.N} modes, {self.Na} actuators, {self.Ns} sensors, {p["mode"]} at {self.rate:g} Hz, '
+            f'run {self.run}; waiting for {p["peers.controller"]}, {p["peers.disturbance"]}'
+            + (' and recorder' if p['wait_for_recorder'] else ''))
         self._rclpy = rclpy
 
     # ------------------------------------------------------------ parameters
@@ -113,58 +147,90 @@ class PlantNode:
             self.p[name] = value
 
     # ------------------------------------------------------------ inputs
-    def _on_actuator(self, msg):
-        v = finite_array(msg.data, self.Na)
-        if v is None:
-            self.act_drops.drop(f'expected {self.Na} finite values, got {len(msg.data)}')
+    def _on_actuator(self, raw, info):
+        now = time.monotonic_ns()
+        try:
+            v, k, run, gid, seq = self.act.take(raw, info)
+            if self.done:
+                return
+            if self.lockstep:
+                self.act_steps.offer(k, run, v, self.act.source(info), gid, seq)
+            else:
+                if run != self.run:
+                    raise Refused(f'run {run!r} is not this run ({self.run!r})', 'other run')
+                self.rt.command(k, self.k, now)
+                self.v_hold, self.k_hold, self.last_cmd_ns = np.asarray(v), k, now
+        except Refused as exc:
+            self.act.refuse(exc)
+            return
+        except StepError as exc:
+            self._finish('failed', str(exc))
             return
         if self.lockstep:
-            self.act_queue.append(v)
             self._try_advance()
-        else:
-            now = time.monotonic_ns()
-            n = self.n_actuator
-            if n < len(self.sent_ns) and self.sent_ns[n]:
-                self.latency_ns[n] = now - self.sent_ns[n]
-            self.n_actuator += 1
-            self.v_hold = np.asarray(v)
-            self.last_cmd_ns = now
 
-    def _on_disturbance(self, msg):
-        v = finite_array(msg.data, 1)
-        if v is None:
-            self.dist_drops.drop(f'expected 1 finite value, got {len(msg.data)}')
+    def _on_disturbance(self, raw, info):
+        try:
+            v, k, run, gid, seq = self.dist.take(raw, info)
+            if self.done:
+                return
+            if self.lockstep:
+                self.dist_steps.offer(k, run, v[0], self.dist.source(info), gid, seq)
+            else:
+                if run != self.run:
+                    raise Refused(f'run {run!r} is not this run ({self.run!r})', 'other run')
+                if k < self.k:
+                    raise Refused(f'h for sample {k} arrived after it (now {self.k})', 'late')
+                if k > self.k + _MAX_LOOKAHEAD:
+                    raise Refused(f'h for sample {k} is too far ahead (now {self.k})', 'future')
+                self.h_values[k] = v[0]
+        except Refused as exc:
+            self.dist.refuse(exc)
+            return
+        except StepError as exc:
+            self._finish('failed', str(exc))
             return
         if self.lockstep:
-            self.dist_queue.append(v[0])
             self._try_advance()
-        else:
-            self.h_hold = v[0]
 
     def _on_recorder(self, msg):
         if msg.data.startswith('ready'):
             self.recorder_ready = True
 
+    def _on_estop(self, request: dict):
+        source = request.get('source') or 'unknown'
+        self._safe_stop('stopped', f'emergency stop from {source}: {request.get("reason") or "no reason"}')
+
     # ------------------------------------------------------------ stepping
     def _publish_sample(self):
+        k, run = self.k, self.run
         # The sensor goes first: it starts the controller, the critical path.
-        self.sensor_pub.publish(self.plant.sensor_voltages())
-        if self.k < len(self.sent_ns):
-            self.sent_ns[self.k] = time.monotonic_ns()
+        self.sensor_pub.publish(self.plant.sensor_voltages(), k, run)
+        self.rt.published(k, time.monotonic_ns())
         if self.clock_pub is not None:
-            t_ns = sample_time_ns(self.k, self.rate)
+            t_ns = sample_time_ns(k, self.rate)
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
             self.clock_pub.publish(self._clock_msg)
-        self.state_pub.publish(self.plant.x)
+        self.state_pub.publish(self.plant.x, k, run)
         self._last_publish = time.monotonic()
 
-    def _advance(self, v_a, h):
-        self.plant.advance(np.asarray(v_a, dtype=float), h)
+    def _advance(self, v_a, h) -> bool:
+        """Step sample k -> k+1; False when the run ended (divergence)."""
+        v_app = self.plant.advance(np.asarray(v_a, dtype=float), h)
+        self.applied_pub.publish(v_app, self.k, self.run)
         self.k += 1
+        why = self.plant.diverged()
+        if why:
+            self._safe_stop('failed', f'diverged at step {self.k}: {why}')
+            return False
+        return True
 
     def _try_advance(self):
-        while self.act_queue and self.dist_queue and not self.done:
-            self._advance(self.act_queue.popleft(), self.dist_queue.popleft())
+        while not self.done:
+            if self.k not in self.act_steps.values or self.k not in self.dist_steps.values:
+                return
+            if not self._advance(self.act_steps.take(self.k), self.dist_steps.take(self.k)):
+                return
             if self.n_steps is not None and self.k >= self.n_steps:
                 self._finish('done')
                 return
@@ -174,30 +240,76 @@ class PlantNode:
     def _report_progress(self):
         if self.p['progress_interval'] and time.monotonic() - self._last_progress >= self.p['progress_interval']:
             self._last_progress = time.monotonic()
-            total = self.n_steps if self.n_steps else 0
-            print(f'progress {self.k}/{total}', flush=True)
+            print(f'progress {self.k}/{self.n_steps or 0}', flush=True)
 
-    def _status(self, state: str, **extra):
-        body = {'state': state, 'steps': self.k, 'mode': self.p['mode'],
-                'dropped': {topics.ACTUATOR: self.act_drops.count,
-                            topics.DISTURBANCE: self.dist_drops.count}}
+    # ------------------------------------------------------------ status
+    def _status(self, state: str, **extra) -> dict:
+        body = {'state': state, 'run': self.run, 'mode': self.p['mode'], 'rate': self.rate,
+                'steps': self.k, 'n_steps': self.n_steps}
         body.update(extra)
         msg = self._String()
         msg.data = json.dumps(body)
         self.status_pub.publish(msg)
         return body
 
-    def _finish(self, state: str, reason: str = ''):
+    def _inputs_summary(self) -> dict:
+        return {topics.ACTUATOR: self.act.summary(), topics.DISTURBANCE: self.dist.summary()}
+
+    def _safe_stop(self, state: str, reason: str):
+        """Amplifier output to zero and the run ends (divergence, emergency stop, a stop signal)."""
+        if self.done:
+            return
+        # The simulated beam stops here; a DAQ plant would write 0 V to its amplifier now.
+        self.node.get_logger().error(f'{reason}; amplifier output set to zero')
+        if state == 'failed' and self.estop.request is None:
+            self.estop.raise_stop(reason, PLANT_NODE, self.run, self.k)
+        self._finish(state, reason, amplifier_output='zero')
+
+    def _wait_acked(self) -> list[str]:
+        """Every reliable subscriber has the plant's samples; the topics where not in time."""
+        from rclpy.duration import Duration
+        late = []
+        timeout = Duration(seconds=self.p['ack_timeout'])
+        for pub in (self.sensor_pub.publisher, self.state_pub.publisher, self.applied_pub.publisher,
+                    self.clock_pub):
+            if pub is None:
+                continue
+            try:
+                if not pub.wait_for_all_acked(timeout):
+                    late.append(pub.topic_name)
+            except Exception:  # noqa: BLE001 - best effort at shutdown
+                late.append(pub.topic_name)
+        return late
+
+    def _finish(self, state: str, reason: str = '', **extra):
+        if self.done:
+            return
         self.done = True
-        extra = {'reason': reason} if reason else {}
+        body = dict(extra)
+        if reason:
+            body['reason'] = reason
         if not self.lockstep:
-            extra['realtime'] = self.realtime_stats()
+            rt = self.rt.summary(self.k, self.rate)
+            rt.update(watchdog_trips=self.watchdog_trips, stale_ticks=self.stale_ticks,
+                      disturbance_missing=self.h_missing)
+            body['realtime'] = rt
         if self._loop_started is not None:
-            extra['loop_wall_s'] = time.monotonic() - self._loop_started
-        body = self._status(state, **extra)
+            body['loop_wall_s'] = time.monotonic() - self._loop_started
+        body['final_state'] = [float(v) for v in self.plant.x]
+        body['amplifier'] = {'voltage_limit': self.plant.voltage_limit,
+                             'clipped_samples': [int(c) for c in self.plant.clip_count]}
+        body['inputs'] = self._inputs_summary()
+        if self._rclpy.ok():
+            late = self._wait_acked()
+            if late:
+                body['unacknowledged'] = late
+                self.node.get_logger().warning('not every subscriber acknowledged '
+                                               + ', '.join(late) + ' within ack_timeout')
+            body = self._status(state, **body)
+        self.final = body
         print('stats ' + json.dumps(body), flush=True)
         if state == 'done':
-            self.node.get_logger().info(f'run complete: {self.k} steps')
+            self.node.get_logger().info(f'run {self.run} complete: {self.k} steps')
             if not self.lockstep:
                 self.node.get_logger().info('real-time: ' + json.dumps(body['realtime']))
         else:
@@ -206,23 +318,6 @@ class PlantNode:
         if self.p['progress_interval']:
             print(f'progress {self.k}/{self.n_steps or 0}', flush=True)
 
-    def realtime_stats(self) -> dict:
-        n = min(self.k, len(self.latency_ns))
-        lat = self.latency_ns[:n]
-        got = lat[lat >= 0] / 1e3
-        stats = {
-            'steps': int(self.k), 'rate_hz': self.rate,
-            'deadline_misses': int(self.deadline_misses),
-            'deadline_miss_fraction': float(self.deadline_misses / max(self.k, 1)),
-            'commands_received': int(self.n_actuator),
-            'watchdog_trips': int(self.watchdog_trips),
-        }
-        if got.size:
-            stats.update(latency_us_p50=float(np.percentile(got, 50)),
-                         latency_us_p99=float(np.percentile(got, 99)),
-                         latency_us_max=float(got.max()))
-        return stats
-
     # ------------------------------------------------------------ main loops
     def _connected(self) -> list[str]:
         """What the plant still waits for before sample 0."""
@@ -230,16 +325,16 @@ class PlantNode:
         # With a recorder, each of the plant's streams has one more reader.
         rec = 1 if self.p['wait_for_recorder'] else 0
         if self.sensor_pub.publisher.get_subscription_count() < 1 + rec:
-            missing.append(f'{1 + rec} subscribers on {topics.SENSOR} (controller_node'
+            missing.append(f'{1 + rec} subscribers on {topics.SENSOR} ({self.p["peers.controller"]}'
                            + (', recorder_node)' if rec else ')'))
         if rec and self.state_pub.publisher.get_subscription_count() < 1:
             missing.append(f'a subscriber on {topics.MODAL_STATE} (recorder_node)')
-        if self.act_sub.get_publisher_count() < 1:
-            missing.append(f'a publisher on {topics.ACTUATOR} (controller_node)')
-        if self.dist_sub.get_publisher_count() < 1:
-            missing.append(f'a publisher on {topics.DISTURBANCE} (disturbance_node)')
+        for inp in (self.act, self.dist):
+            inp.refresh(force=True)
+            if not inp.peers.gids:
+                missing.append(f'a publisher of {inp.peers.expected} on {inp.topic}')
         if self.lockstep and self.clock_pub.get_subscription_count() < 1 + rec:
-            missing.append(f'{1 + rec} subscribers on {topics.CLOCK} (disturbance_node'
+            missing.append(f'{1 + rec} subscribers on {topics.CLOCK} ({self.p["peers.disturbance"]}'
                            + (', recorder_node)' if rec else ')'))
         if not self.recorder_ready:
             missing.append('recorder_node to report ready')
@@ -252,7 +347,7 @@ class PlantNode:
     def _spin(self, executor):
         self._last_progress = time.monotonic()
         deadline = time.monotonic() + self.p['start_timeout']
-        while self._rclpy.ok():
+        while running(self.node) and not self.done:
             missing = self._connected()
             if not missing:
                 break
@@ -263,71 +358,86 @@ class PlantNode:
                 return
             executor.spin_once(0.05)
         settle_end = time.monotonic() + self.p['start_settle']
-        while self._rclpy.ok() and time.monotonic() < settle_end:
+        while running(self.node) and time.monotonic() < settle_end and not self.done:
             executor.spin_once(0.02)
-        self._status('running', start_wall_ns=time.time_ns())
+        if not self.done and running(self.node):
+            self._run(executor)
+        if not self.done:
+            reason = STOP_REASON[0] if STOP_REASON else 'stopped'
+            self._safe_stop('stopped', reason)
+        self._linger(executor)
+
+    def _run(self, executor):
+        start_mono = time.monotonic_ns() + (0 if self.lockstep else int(_RT_START_DELAY_S * 1e9))
+        t0_wall = time.time_ns() + (start_mono - time.monotonic_ns())
+        self._t0_ns = start_mono
+        self._status('running', t0_wall_ns=t0_wall, start_wall_ns=time.time_ns())
         self._loop_started = time.monotonic()
         self.node.get_logger().info(f'graph connected; running {self.p["mode"]} at {self.rate:g} Hz'
                                     + (f' for {self.n_steps} steps' if self.n_steps else ''))
         if self.lockstep:
             self._spin_lockstep(executor)
         else:
-            self._spin_realtime(executor)
-        self._linger(executor)
+            self._spin_realtime(executor, start_mono)
 
     def _linger(self, executor):
         # Keep serving briefly so the latched status reaches late readers.
         end = time.monotonic() + 0.3
-        while self._rclpy.ok() and time.monotonic() < end:
+        while self.node.context.ok() and time.monotonic() < end:
             executor.spin_once(0.05)
+
+    def _check_peers(self) -> bool:
+        for inp in (self.act, self.dist):
+            inp.poll()
+            if inp.conflict:
+                self._finish('failed', inp.conflict)
+                return False
+        return True
 
     def _spin_lockstep(self, executor):
         self._publish_sample()
-        while self._rclpy.ok() and not self.done:
+        while running(self.node) and not self.done:
             executor.spin_once(0.1)
-            if self.done:
+            if self.done or not self._check_peers():
                 break
             waited = time.monotonic() - self._last_publish
             if waited > self.p['step_timeout']:
                 who = []
-                if not self.act_queue:
-                    who.append(f'controller_node (no {topics.ACTUATOR})')
-                if not self.dist_queue:
-                    who.append(f'disturbance_node (no {topics.DISTURBANCE})')
+                if self.k not in self.act_steps.values:
+                    who.append(f'{self.p["peers.controller"]} (no {topics.ACTUATOR})')
+                if self.k not in self.dist_steps.values:
+                    who.append(f'{self.p["peers.disturbance"]} (no {topics.DISTURBANCE})')
                 self._finish('failed', f'step {self.k}: no answer from {" and ".join(who)} '
                                        f'within step_timeout = {self.p["step_timeout"]:g} s')
 
-    def _spin_realtime(self, executor):
+    def _spin_realtime(self, executor, start_ns: int):
         period_ns = int(round(1e9 / self.rate))
-        next_tick = time.monotonic_ns()
+        while running(self.node) and time.monotonic_ns() < start_ns:
+            executor.spin_once(max(start_ns - time.monotonic_ns(), 0) / 1e9)
+        next_tick = start_ns
         self._publish_sample()
         next_tick += period_ns
-        while self._rclpy.ok() and not self.done:
+        while running(self.node) and not self.done:
             # Serve callbacks until the next tick, then advance with what has arrived.
-            while True:
+            while not self.done:
                 remaining = next_tick - time.monotonic_ns()
                 if remaining <= 0:
                     break
                 executor.spin_once(remaining / 1e9)
+            if self.done or not self._check_peers():
+                break
             now = time.monotonic_ns()
-            if self.n_actuator < self.k + 1:
-                self.deadline_misses += 1
-            wd = int(self.p['watchdog_timeout'] * 1e9)
-            last = self.last_cmd_ns if self.last_cmd_ns is not None else self.sent_ns[0]
-            if now - last > wd:
-                if not self.watchdog_active:
-                    self.watchdog_active = True
-                    self.watchdog_trips += 1
-                    self.node.get_logger().warning(
-                        f'watchdog: no {topics.ACTUATOR} for {(now - last) / 1e6:.1f} ms '
-                        f'(> {self.p["watchdog_timeout"] * 1e3:g} ms); actuation set to zero')
-                v_a = np.zeros(self.Na)
-            else:
-                if self.watchdog_active:
-                    self.watchdog_active = False
-                    self.node.get_logger().info('watchdog: commands are back; actuation restored')
-                v_a = self.v_hold
-            self._advance(v_a, self.h_hold)
+            self.rt.tick(self.k)
+            v_a = self._command_to_apply(now)
+            h = self.h_values.pop(self.k, None)
+            if h is None:
+                self.h_missing += 1
+                h = self.h_hold
+            self.h_hold = h
+            for stale in [j for j in self.h_values if j < self.k]:
+                del self.h_values[stale]
+            if not self._advance(v_a, h):
+                return
             if self.n_steps is not None and self.k >= self.n_steps:
                 self._finish('done')
                 return
@@ -336,6 +446,30 @@ class PlantNode:
             next_tick += period_ns
             if now - next_tick > 10 * period_ns:
                 next_tick = now + period_ns  # overrun: do not try to catch up in a burst
+
+    def _command_to_apply(self, now: int) -> np.ndarray:
+        """The held command, unless it is too old or the watchdog has tripped (then zero)."""
+        wd = int(self.p['watchdog_timeout'] * 1e9)
+        last = self.last_cmd_ns if self.last_cmd_ns is not None else self._t0_ns
+        if now - last > wd:
+            if not self.watchdog_active:
+                self.watchdog_active = True
+                self.watchdog_trips += 1
+                self.node.get_logger().warning(
+                    f'watchdog: no {topics.ACTUATOR} for {(now - last) / 1e6:.1f} ms '
+                    f'(> {self.p["watchdog_timeout"] * 1e3:g} ms); actuation set to zero')
+            return np.zeros(self.Na)
+        if self.watchdog_active:
+            self.watchdog_active = False
+            self.node.get_logger().info('watchdog: commands are back; actuation restored')
+        if self.k_hold < 0 or self.k - self.k_hold > self.rt.max_age:
+            self.stale_ticks += 1
+            return np.zeros(self.Na)
+        return self.v_hold
+
+    def close(self):
+        if not self.done and self.node.context.ok():
+            self._safe_stop('stopped', STOP_REASON[0] if STOP_REASON else 'stopped')
 
 
 def main(argv=None):

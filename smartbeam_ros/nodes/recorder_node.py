@@ -1,13 +1,23 @@
-"""recorder_node: records topics into a rosbag2-compatible MCAP bag (bag.BagWriter).
+"""recorder_node: records the run into a rosbag2-compatible MCAP bag (bag.BagWriter).
 
 Raw (serialized) subscriptions: the CDR bytes go into the bag untouched, as
 rosbag2 does; log time is the node's receive time (simulated time with
-use_sim_time), publish time the sender's source timestamp. Once every
-recorded topic has a matched publisher it reports ``ready`` on
-/beam/recorder_status (latched), which a plant with wait_for_recorder waits
-for. When the plant announces the end of its run on /beam/plant_status, the
-recorder drains what is still in flight, closes the bag and exits; SIGINT or
-SIGTERM also close the bag cleanly.
+use_sim_time), publish time the sender's source timestamp. The per-sample
+topics are recorded from the graph's own nodes only (``peers.*``, by GID);
+messages of any other publisher are counted per source, named in the bag's
+``recording`` record, and not recorded. Once every recorded topic has a
+publisher it reports ``ready`` on /beam/recorder_status (latched), which a
+plant with wait_for_recorder waits for.
+
+When the plant announces the end of its run on /beam/plant_status, the
+recorder waits until it holds what the plant's account says it must
+(``completeness.check``: every sample of the plant's streams, and in lockstep
+of the commands and the disturbance), at most ``drain_timeout``, then writes
+the plant's final status and its own check into the bag and closes it. It
+also ends when the plant disappears without a final status, and on SIGINT,
+SIGTERM or SIGHUP; in every case the bag is closed readable, and the exit
+code is 1 unless the recording is complete. A write error (a full disk, a
+read-only file system) is one line; the chunks written before stay readable.
 """
 from __future__ import annotations
 
@@ -16,19 +26,21 @@ import os
 import sys
 import time
 
-from .. import topics
+from .. import completeness, topics
 from ..node_params import RECORDER_NODE, node_table
 from ..params import ConfigError
 from ..qos import data_qos, latched_qos
-from .common import FastSpinner, declare_specs, install_validator, run_node, steady_clock
-from .plant_node import RECORDER_STATUS_TOPIC, STATUS_TOPIC
+from ..steps import PeerFilter
+from .common import STOP_REASON, FastSpinner, run_node, running, steady_clock
+from .parameters import install_validator, make_node
+from .tagged import Drops
 
 SUMMARY = 'Records the beam topics into a rosbag2-compatible MCAP bag directory.'
 
-# Topics with one message per sample: after the plant's "done" the recorder
-# waits until it holds that many (lockstep) before closing.
-_PER_SAMPLE = (topics.SENSOR, topics.MODAL_STATE, topics.ACTUATOR, topics.DISTURBANCE,
-               topics.DIAGNOSTICS)
+_LATCHED = (topics.PLANT_STATUS, topics.EMERGENCY_STOP)
+_DRAIN_TIMEOUT_S = 10.0   # after the plant's end, at most this long for the last messages
+_QUIET_S = 0.3            # real time: the streams are drained when quiet this long
+_PLANT_GONE_S = 2.0       # a plant without a final status, unseen this long, is gone
 
 
 def recorder_specs():
@@ -37,14 +49,14 @@ def recorder_specs():
 
 class RecorderNode:
     def __init__(self, argv):
-        from rclpy.node import Node
         from std_msgs.msg import String
-        from ..bag import BagWriter
+        from ..bag import BagError, BagWriter
         from ..msgs import message_class
+        from ..topics import parse_sample_label
 
-        self.node = node = Node(RECORDER_NODE)
         self.specs = recorder_specs()
-        p = declare_specs(node, self.specs)
+        self.node, p = make_node(RECORDER_NODE, argv, self.specs)
+        node = self.node
         install_validator(node, self.specs)
         if not p['output']:
             p['output'] = time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
@@ -56,30 +68,55 @@ class RecorderNode:
             raise ConfigError(f'{RECORDER_NODE}: parameter topics = {p["topics"]!r} is invalid '
                               f'({unknown[0]} is not a known topic); allowed: '
                               + ', '.join(topics.TOPIC_TYPES))
-        run_config = json.loads(p['run_config']) if p['run_config'] else {}
+        try:
+            run_config = json.loads(p['run_config']) if p['run_config'] else {}
+        except ValueError:
+            raise ConfigError(f'{RECORDER_NODE}: parameter run_config is not valid JSON') from None
+        self._BagError = BagError
+        self._parse = parse_sample_label
         self.writer = BagWriter(p['output'], chunk_size=p['chunk_size'],
                                 chunk_duration=p['chunk_duration'], metadata=run_config)
-        self.counts = {}
+        self.out = self.writer.path
+        self.mode = run_config.get('mode')
+        owner = {topics.SENSOR: p['peers.plant'], topics.MODAL_STATE: p['peers.plant'],
+                 topics.APPLIED: p['peers.plant'], topics.PLANT_STATUS: p['peers.plant'],
+                 topics.ACTUATOR: p['peers.controller'], topics.DIAGNOSTICS: p['peers.controller'],
+                 topics.DISTURBANCE: p['peers.disturbance']}
+        self.counts: dict[str, int] = {}
+        self.tags: dict[str, list[int]] = {}
+        self.peers: dict[str, PeerFilter] = {}
         self.subs = []
-        qos = data_qos(p['qos_depth'])
+        self.drops = Drops(node, 'the recorded topics', what='not recorded: message on')
+        data = data_qos(p['qos_depth'])
         for name in p['topics']:
             type_name = topics.TOPIC_TYPES[name]
+            qos = latched_qos() if name in _LATCHED else data
             self.writer.add_topic(name, type_name, qos=qos)
             self.counts[name] = 0
+            if name in topics.PER_SAMPLE_TOPICS:
+                self.tags[name] = []
+            if name in owner:
+                self.peers[name] = PeerFilter(name, owner[name])
             sub = node.create_subscription(message_class(type_name), name, self._callback(name),
                                            qos, raw=True)
             self.subs.append((name, sub))
         from rosgraph_msgs.msg import Clock
         self._use_sim_time = bool(node.get_parameter('use_sim_time').value)
         self._sim_ns = 0
-        self.clock_sub = node.create_subscription(Clock, topics.CLOCK, self._on_clock, qos)
-        self.ready_pub = node.create_publisher(String, RECORDER_STATUS_TOPIC, latched_qos())
-        self.status_sub = node.create_subscription(String, STATUS_TOPIC, self._on_status, latched_qos())
+        self.clock_sub = node.create_subscription(Clock, topics.CLOCK, self._on_clock, data)
+        self.ready_pub = node.create_publisher(String, topics.RECORDER_STATUS, latched_qos())
+        self.status_sub = node.create_subscription(String, topics.PLANT_STATUS, self._on_status,
+                                                   latched_qos())
         self._String = String
         self.ready = False
-        self.plant_status = None
+        self.run: dict | None = None          # the plant's 'running' status
+        self.final: dict | None = None        # the plant's final status
+        self.problems: list[str] = []
         self.exit_code = 0
         self.closed = False
+        self.failed_write = None
+        self._plant_seen = time.monotonic()
+        self._next_refresh = 0.0
         # Steady clock: with use_sim_time the ROS clock stands still until the
         # plant starts, and the plant waits for this very check.
         self.ready_timer = node.create_timer(0.05, self._check_ready, clock=steady_clock())
@@ -89,13 +126,52 @@ class RecorderNode:
                                              clock=steady_clock())
         node.get_logger().info(f'recording {", ".join(p["topics"])} to {p["output"]}')
 
+    # ------------------------------------------------------------ messages
     def _callback(self, name):
         writer, counts = self.writer, self.counts
+        peers = self.peers.get(name)
+        tags = self.tags.get(name)
+        from rclpy.serialization import deserialize_message
+        from std_msgs.msg import Float64MultiArray
 
         def on_message(data, info):
+            if self.failed_write:
+                return
+            if peers is not None:
+                gid = bytes(info['publisher_gid']['data'])
+                if not peers.accepts(gid):
+                    self._refresh(name)
+                    if not peers.accepts(gid):
+                        self.drops.drop(f'{name} from {peers.refuse(gid)}', 'foreign')
+                        return
+            if tags is not None:
+                try:
+                    dims = deserialize_message(data, Float64MultiArray).layout.dim
+                    tag = self._parse(dims[-1].label) if dims else None
+                except Exception:  # noqa: BLE001 - recorded as it came, counted as untagged
+                    tag = None
+                tags.append(tag[0] if tag else -1)
             counts[name] += 1
-            writer.write(name, data, self._now_ns(), info['source_timestamp'])
+            try:
+                writer.write(name, data, self._now_ns(), info['source_timestamp'])
+            except self._BagError as exc:
+                self._write_failed(exc)
         return on_message
+
+    def _write_failed(self, exc) -> None:
+        self.failed_write = str(exc).splitlines()[0]
+        self.problems.append(f'writing stopped: {self.failed_write}')
+        print(f'{RECORDER_NODE}: error: {self.failed_write}', file=sys.stderr, flush=True)
+        self.exit_code = 1
+
+    def _refresh(self, name: str, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now < self._next_refresh:
+            return
+        self._next_refresh = now + 0.2
+        for topic, peers in (self.peers.items() if force else [(name, self.peers[name])]):
+            infos = self.node.get_publishers_info_by_topic(topic)
+            peers.update((i.node_name, i.node_namespace, bytes(i.endpoint_gid)) for i in infos)
 
     def _on_clock(self, msg):
         self._sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
@@ -108,6 +184,9 @@ class RecorderNode:
         if self.ready:
             return
         if all(sub.get_publisher_count() >= 1 for _, sub in self.subs):
+            self._refresh('', force=True)
+            if not all(peers.gids for peers in self.peers.values()):
+                return  # discovery knows the endpoints but not yet whose they are
             self.ready = True
             msg = self._String()
             msg.data = 'ready'
@@ -115,61 +194,103 @@ class RecorderNode:
             self.node.get_logger().info('all recorded topics connected')
 
     def _flush_idle(self):
-        if not self.closed and self.writer.message_count > self.writer.flushed_message_count:
-            self.writer.flush()
+        if not self.closed and not self.failed_write and \
+                self.writer.message_count > self.writer.flushed_message_count:
+            try:
+                self.writer.flush()
+            except self._BagError as exc:
+                self._write_failed(exc)
 
     def _on_status(self, msg):
         try:
             status = json.loads(msg.data)
         except ValueError:
             return
-        if status.get('state') in ('done', 'failed'):
-            self.plant_status = status
+        if not isinstance(status, dict):
+            return
+        if status.get('state') == 'running':
+            self.run = status
+        elif status.get('state') in ('done', 'failed', 'stopped'):
+            self.final = status
 
+    # ------------------------------------------------------------ the run
     def spin(self):
-        with FastSpinner(self.node, [self.clock_sub] + [sub for _, sub in self.subs]) as executor:
+        subs = [self.clock_sub] + [sub for name, sub in self.subs if name not in _LATCHED]
+        with FastSpinner(self.node, subs) as executor:
             self._spin(executor)
 
+    def _plant_gone(self) -> bool:
+        status_pub = self.status_sub.get_publisher_count()
+        if status_pub:
+            self._plant_seen = time.monotonic()
+            return False
+        return self.run is not None and time.monotonic() - self._plant_seen > _PLANT_GONE_S
+
     def _spin(self, executor):
-        import rclpy
-        while rclpy.ok() and self.plant_status is None:
+        while running(self.node) and self.final is None and not self.failed_write:
             executor.spin_once(0.1)
+            if self._plant_gone():
+                self.problems.append(f'{self.peers[topics.SENSOR].expected if topics.SENSOR in self.peers else "the plant"} '
+                                     'disappeared without announcing the end of its run')
+                break
             # Take messages in batches: waking for every single one costs the
             # whole graph more CPU than recording it (queues are keep-all).
             time.sleep(0.002)
-        if self.plant_status is None:
-            return
-        # Drain: in lockstep every per-sample topic ends with exactly `steps` messages.
-        steps = int(self.plant_status.get('steps', 0))
-        lockstep = self.plant_status.get('mode') == 'lockstep'
-        deadline = time.monotonic() + 10.0
-        last_total, idle_since = -1, time.monotonic()
-        while rclpy.ok() and time.monotonic() < deadline:
+        if self.final is not None:
+            self._drain(executor)
+        elif STOP_REASON and not self.problems:
+            self.problems.append(f'recording {STOP_REASON[0]} before the plant announced the end of '
+                                 'its run')
+
+    def _streams(self) -> dict:
+        import numpy as np
+        return {t: np.asarray(k, dtype=np.int64) for t, k in self.tags.items()}
+
+    def _drain(self, executor):
+        deadline = time.monotonic() + _DRAIN_TIMEOUT_S
+        lockstep = self.final.get('mode') == 'lockstep'
+        last_total, quiet_since = -1, time.monotonic()
+        while self.node.context.ok() and time.monotonic() < deadline and not self.failed_write:
             executor.spin_once(0.02)
+            complete, _ = completeness.check(self.final, self._streams(), self.final.get('mode'))
             total = sum(self.counts.values())
-            if lockstep and all(self.counts[t] >= steps for t in self.counts if t in _PER_SAMPLE):
-                break
             if total != last_total:
-                last_total, idle_since = total, time.monotonic()
-            elif not lockstep and time.monotonic() - idle_since > 0.5:
+                last_total, quiet_since = total, time.monotonic()
+            if complete and (lockstep or time.monotonic() - quiet_since > _QUIET_S):
                 break
-        if lockstep:
-            short = {t: n for t, n in self.counts.items() if t in _PER_SAMPLE and n != steps}
-            if short:
-                # Never silent: a lockstep bag must hold every sample of every stream.
-                self.plant_status['recorder_error'] = f'expected {steps} messages per topic, got {short}'
-                self.node.get_logger().error(self.plant_status['recorder_error'])
-                self.exit_code = 1
-        self.writer.add_metadata('plant_status', self.plant_status)
-        if self.plant_status.get('state') != 'done':
-            self.exit_code = 1
+            if self.final.get('state') != 'done' and time.monotonic() - quiet_since > _QUIET_S:
+                break  # an ended run will not complete: keep what came
+
+    def _recording_record(self) -> dict:
+        complete, why = (completeness.check(self.final, self._streams(), self.final.get('mode'))
+                         if self.final else (False, []))
+        problems = self.problems + why
+        foreign = {t: dict(p.foreign) for t, p in self.peers.items() if p.foreign}
+        return {'complete': bool(complete) and not self.problems, 'problems': problems,
+                'counts': dict(self.counts), 'foreign': foreign}
 
     def close(self):
-        if not self.closed:
-            self.closed = True
+        if self.closed:
+            return
+        self.closed = True
+        record = self._recording_record()
+        if not record['complete']:
+            self.exit_code = 1
+            for line in record['problems']:
+                self.node.get_logger().error(f'recording incomplete: {line}')
+        if self.failed_write:
+            self.writer.abort()   # the chunks before the failure stay readable
+            return
+        try:
+            if self.final is not None:
+                self.writer.add_metadata('plant_status', self.final)
+            self.writer.add_metadata('recording', record)
             self.writer.close()
-            self.node.get_logger().info(
-                'bag closed: ' + ', '.join(f'{t} {n}' for t, n in self.counts.items()))
+        except self._BagError as exc:
+            self._write_failed(exc)
+            self.writer.abort()
+            return
+        self.node.get_logger().info('bag closed: ' + ', '.join(f'{t} {n}' for t, n in self.counts.items()))
 
 
 def main(argv=None):

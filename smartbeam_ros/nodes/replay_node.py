@@ -18,7 +18,8 @@ import time
 from ..node_params import ALL_TOPICS, REPLAY_NODE, node_table
 from ..params import ConfigError
 from ..qos import clock_qos, replay_qos
-from .common import declare_specs, install_validator, run_node
+from .common import run_node, running
+from .parameters import install_validator, make_node
 
 SUMMARY = 'Plays a rosbag2 MCAP bag back onto its recorded topics at the recorded timing.'
 
@@ -28,14 +29,14 @@ def replay_specs():
 
 class ReplayNode:
     def __init__(self, argv):
-        from rclpy.node import Node
         from rosgraph_msgs.msg import Clock
         from ..bag import BagError, BagReader
         from ..msgs import message_class
 
-        self.node = node = Node(REPLAY_NODE)
         specs = replay_specs()
-        self.p = p = declare_specs(node, specs)
+        self.node, p = make_node(REPLAY_NODE, argv, specs)
+        self.p = p
+        node = self.node
         install_validator(node, specs)
         if not p['bag']:
             raise ConfigError(f"{REPLAY_NODE}: parameter bag = '' is invalid; allowed: a bag directory")
@@ -72,13 +73,12 @@ class ReplayNode:
             executor.spin_once(timeout_sec=0.05)
 
     def spin(self):
-        import rclpy
         from rclpy.executors import SingleThreadedExecutor
         executor = SingleThreadedExecutor()
         executor.add_node(self.node)
         self._wait_for_subscribers(executor)
         rate, offset_ns = self.p['rate'], int(self.p['start_offset'] * 1e9)
-        while rclpy.ok():
+        while running(self.node):
             first = None
             start = time.monotonic_ns()
             for topic, data, log_ns, _pub_ns in self.reader.messages(self.topics):
@@ -93,7 +93,7 @@ class ReplayNode:
                     if wait <= 0:
                         break
                     time.sleep(min(wait / 1e9, 0.05))
-                    if not rclpy.ok():
+                    if not running(self.node):
                         return
                 if self.clock_pub is not None:
                     self._clock.clock.sec, self._clock.clock.nanosec = divmod(log_ns, 1_000_000_000)
@@ -104,7 +104,7 @@ class ReplayNode:
                 break
         # Let reliable readers fetch the last samples before the node goes away.
         end = time.monotonic() + 0.5
-        while rclpy.ok() and time.monotonic() < end:
+        while self.node.context.ok() and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.05)
         self.node.get_logger().info(f'replayed {self.published} messages')
 

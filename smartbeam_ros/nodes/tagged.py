@@ -111,12 +111,14 @@ class TaggedInput:
     def take(self, raw: bytes, info):
         """(values, k, run, gid, sequence number) of an acceptable message; else Refused."""
         gid = bytes(info['publisher_gid']['data'])
-        if self.peers is not None and not self.peers.accepts(gid):
-            self.refresh()
+        if self.peers is not None:
             if not self.peers.accepts(gid):
-                name = self.peers.refuse(gid)
-                raise Refused(f'from foreign publisher {name}; only {self.peers.expected} drives '
-                              f'{self.topic}', 'foreign')
+                self.refresh()
+                if not self.peers.accepts(gid):
+                    name = self.peers.refuse(gid)
+                    raise Refused(f'from foreign publisher {name}; only {self.peers.expected} drives '
+                                  f'{self.topic}', 'foreign')
+            self.peers.heard(gid, time.monotonic())
         from rclpy.serialization import deserialize_message
         from std_msgs.msg import Float64MultiArray
         try:
