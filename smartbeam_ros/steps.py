@@ -71,10 +71,11 @@ class PeerFilter:
         accepted, names, unresolved = {}, {}, []
         for name, namespace, gid in endpoints:
             full = (namespace.rstrip('/') + '/' + name) if namespace else '/' + name
-            names[gid] = full
             if name == UNKNOWN_NODE:
                 unresolved.append(gid)
-            elif self.expected in (name, full.lstrip('/')):
+                continue
+            names[gid] = full
+            if self.expected in (name, full.lstrip('/')):
                 accepted[gid] = full
         prefixes = {gid[:12]: full for gid, full in accepted.items()}
         prefixes.update(self.prefixes)
@@ -83,6 +84,10 @@ class PeerFilter:
                 accepted[gid] = names[gid] = prefixes[gid[:12]]
         self.prefixes = {gid[:12]: full for gid, full in accepted.items()}
         self.gids, self.names = accepted, names
+
+    def unresolved(self, gid: bytes) -> bool:
+        """Discovery does not (yet) say whose publisher this is: neither peer nor foreign."""
+        return gid not in self.names
 
     def heard(self, gid: bytes, now: float) -> None:
         """An accepted message: two participants of the expected node both sending within
@@ -136,13 +141,16 @@ class LockstepInput:
         self.run = run
         self.next_k = 0
         self.values: dict[int, object] = {}
-        self.sequences = SequenceWatch()
 
     def reset(self, run: str) -> None:
         self.run, self.next_k, self.values = run, 0, {}
 
-    def offer(self, k: int, run: str, value, source: str, gid: bytes, seq: int | None) -> None:
-        """Take sample k's value; raises Refused (not applied) or StepError (the run must end)."""
+    def offer(self, k: int, run: str, value, source: str, lost: int = 0) -> None:
+        """Take sample k's value; raises Refused (not applied) or StepError (the run must end).
+        ``lost``: messages of this publisher that never arrived before this one."""
+        if lost:
+            raise StepError(f'step {self.next_k}: {lost} message(s) from {source} on {self.topic} were '
+                            'lost (publication sequence number jumped)')
         if run != self.run:
             raise Refused(f'run {run!r} is not this run ({self.run!r})', 'other run')
         if k < self.next_k:
@@ -150,10 +158,6 @@ class LockstepInput:
         if k > self.next_k:
             raise StepError(f'step {self.next_k}: {self.topic} from {source} skipped to sample {k} '
                             f'(samples {self.next_k}..{k - 1} lost or out of order)')
-        missing = self.sequences.check(gid, seq)
-        if missing:
-            raise StepError(f'step {k}: {missing} message(s) from {source} on {self.topic} were lost '
-                            '(publication sequence number jumped)')
         self.values[k] = value
         self.next_k = k + 1
 

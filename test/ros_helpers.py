@@ -43,3 +43,16 @@ def wait_node(tester, name, proc, timeout=30.0):
     ok = spin_until(tester, lambda: name in tester.get_node_names() or proc.popen.poll() is not None,
                     timeout)
     assert ok and proc.popen.poll() is None, proc.text()[-800:]
+
+
+def tagged(data, k, run, label='x'):
+    """A Float64MultiArray carrying ``data`` and the sample tag of sample k of run ``run``."""
+    from smartbeam_ros.msgs import make_array
+    from smartbeam_ros.topics import sample_label
+    return make_array(data, [(label, len(data), len(data)), (sample_label(k, run), 1, 1)])
+
+
+def tag_of(msg):
+    """(k, run) of a received Float64MultiArray's sample tag, or None."""
+    from smartbeam_ros.topics import parse_sample_label
+    return parse_sample_label(msg.layout.dim[-1].label) if msg.layout.dim else None

@@ -20,7 +20,8 @@ PKG = 'smartbeam_ros'
 CORE = {'params', 'model', 'controllers', 'disturbance', 'metrics', 'simulation', 'topics',
         'analysis', 'plots'}
 # ROS-free support the core and everything above may use.
-ROS_FREE_SUPPORT = {'formatting', 'outputs', 'node_params', 'runconfig', 'locations', 'docs_params'}
+ROS_FREE_SUPPORT = {'formatting', 'outputs', 'node_params', 'runconfig', 'locations', 'docs_params',
+                    'steps', 'completeness'}
 ROS_PACKAGES = {'rclpy', 'std_msgs', 'rosgraph_msgs', 'rcl_interfaces', 'builtin_interfaces',
                 'lifecycle_msgs', 'rosidl_runtime_py', 'rpyutils', 'ament_index_python', 'mcap',
                 'mcap_ros2'}
@@ -99,7 +100,7 @@ def test_core_and_support_modules_import_no_ros_and_nothing_above_them(name):
     assert not above, f'{name} imports {sorted(above)}'
     if name in CORE:
         support = {m for m in project_parts(imported) if top(m) not in CORE}
-        allowed = {'formatting', 'outputs'}
+        allowed = {'formatting', 'outputs', 'completeness'}
         assert support <= allowed, f'core module {name} imports {sorted(support - allowed)}'
 
 

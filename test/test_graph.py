@@ -81,8 +81,9 @@ def test_smartbeam_run_cli_records_complete_bag(tmp_path, ros_domain):
     assert len(report['metrics']['q_rms']) == 2
     reader = BagReader(str(out))
     assert not reader.truncated
-    for topic in topics.RECORDED_TOPICS:
+    for topic in topics.PER_SAMPLE_TOPICS:
         assert reader.arrays(topic)[1].shape[0] == 300
+    assert report['complete'] is True and report['problems'] == []
     assert _node_pids(ros_domain) == []
     # An existing output is refused, never mixed.
     p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '0.1',
@@ -205,7 +206,7 @@ def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
 
 
 def reader_counts(reader):
-    return {t: reader.arrays(t)[1].shape[0] for t in reader.topics}
+    return {t: sum(1 for _ in reader.messages([t])) for t in reader.topics}
 
 
 def test_switching_mid_run_through_the_parameter_service(tmp_path, ros_domain):

@@ -11,7 +11,9 @@ import time
 
 import pytest
 
-from ros_helpers import Proc, spin_until, wait_node
+import json
+
+from ros_helpers import Proc, spin_until, tag_of, tagged, wait_node
 
 from smartbeam_ros.locations import find_executable
 from smartbeam_ros.runconfig import build_run_config
@@ -112,52 +114,89 @@ def _array_pub(tester, topic):
 
 
 def test_controller_drops_malformed_sensor_messages(tester, ros_domain, tmp_path):
+    """Only tagged, finite, right-sized samples of its plant (here the tester) are answered;
+    the reasons are in words, and a foreign publisher is named."""
+    import rclpy
     from std_msgs.msg import Float64MultiArray
     from smartbeam_ros.qos import data_qos
-    proc = Proc('controller_node', ['--ros-args', '-p', 'controller_type:=pd'], ros_domain, tmp_path)
+    proc = Proc('controller_node', ['--ros-args', '-p', 'controller_type:=pd', '-p', 'peers.plant:=tester'],
+                ros_domain, tmp_path)
     got = []
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    rogue = rclpy.create_node('rogue', context=ctx)
     try:
         wait_node(tester, 'controller_node', proc)
         pub = _array_pub(tester, '/beam/sensor_voltage')
+        rogue_pub = rogue.create_publisher(Float64MultiArray, '/beam/sensor_voltage', data_qos())
         tester.create_subscription(Float64MultiArray, '/beam/actuator_voltage',
-                                   lambda m: got.append(list(m.data)), data_qos())
+                                   lambda m: got.append((tag_of(m), list(m.data))), data_qos())
         assert spin_until(tester, lambda: pub.get_subscription_count() >= 1
+                          and rogue_pub.get_subscription_count() >= 1
                           and tester.count_publishers('/beam/actuator_voltage') >= 1)
-        time.sleep(0.5)
-        bad = [[1.0], [1.0, 2.0, 3.0], [math.nan, 0.0], [0.0, math.inf], [-math.inf, 1.0]]
-        for data in bad:
-            pub.publish(Float64MultiArray(data=data))
-        pub.publish(Float64MultiArray(data=[10.0, -5.0]))
-        assert spin_until(tester, lambda: len(got) >= 1, 10.0)
+        bad = [tagged([1.0], 0, 'r1'), tagged([1.0, 2.0, 3.0], 1, 'r1'), tagged([math.nan, 0.0], 2, 'r1'),
+               tagged([0.0, math.inf], 3, 'r1'), Float64MultiArray(data=[1.0, 2.0])]
+        for msg in bad:
+            pub.publish(msg)
+        rogue_pub.publish(tagged([5.0, 5.0], 4, 'r1'))
+        pub.publish(tagged([10.0, -5.0], 5, 'r1'))
+        assert spin_until(tester, lambda: len(got) >= 1, 30.0)
         spin_until(tester, lambda: False, 1.0)  # anything else would arrive now
-        assert len(got) == 1 and all(math.isfinite(v) for v in got[0]) and any(got[0])
+        assert len(got) == 1, got
+        (k, run), v = got[0]
+        assert (k, run) == (5, 'r1')  # the command answers the sample it was computed from
+        assert all(math.isfinite(x) for x in v) and any(v)
     finally:
+        rogue.destroy_node()
+        ctx.try_shutdown()
         assert proc.stop() == 0
     out = proc.text()
-    assert 'dropped malformed message on /beam/sensor_voltage' in out
+    # One warning per kind (throttled per kind), each saying what was wrong in words.
+    for reason in ('1 values, expected 2', 'value 0 is NaN', 'no sample tag',
+                   'from foreign publisher /rogue'):
+        assert reason in out, (reason, out[-2000:])
 
 
-def test_plant_drops_malformed_inputs_and_never_applies_them(tester, ros_domain, tmp_path):
-    """The tester plays controller and disturbance; every answer is preceded by junk."""
+def test_plant_refuses_bad_and_foreign_inputs_and_never_applies_them(tester, ros_domain, tmp_path):
+    """The tester plays controller and disturbance (the plant's configured peers); every answer
+    is preceded by junk of its own and by plausible messages from a foreign node. The run
+    completes, nothing bad or foreign is applied (the beam stays at rest: zero answers, h = 0),
+    and the plant counts the refusals per reason and per source."""
+    import rclpy
     from rosgraph_msgs.msg import Clock
     from std_msgs.msg import Float64MultiArray
     from smartbeam_ros.qos import data_qos
     cfg = build_run_config('pd', 'none', duration=0.05)
     params = str(tmp_path / 'p.yaml')
-    cfg.write_node_params(params, {'plant_node': {'progress_interval': 0.0}})
+    # start_settle: time for the plant's discovery to name the rogue node before sample 0
+    cfg.write_node_params(params, {'plant_node': {'progress_interval': 0.0, 'peers.controller': 'tester',
+                                                  'peers.disturbance': 'tester', 'run_id': 'r7',
+                                                  'start_settle': 5.0}})
     act = _array_pub(tester, '/beam/actuator_voltage')
     dist = _array_pub(tester, '/beam/disturbance')
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=ros_domain)
+    rogue = rclpy.create_node('rogue', context=ctx)
+    rogue_act = rogue.create_publisher(Float64MultiArray, '/beam/actuator_voltage', data_qos())
+    rogue_dist = rogue.create_publisher(Float64MultiArray, '/beam/disturbance', data_qos())
     states = []
 
     def on_sensor(msg):
-        act.publish(Float64MultiArray(data=[math.nan, 1.0]))
-        act.publish(Float64MultiArray(data=[1.0]))
-        act.publish(Float64MultiArray(data=[0.0, 0.0]))
+        k, run = tag_of(msg)
+        act.publish(tagged([math.nan, 1.0], k, run))
+        act.publish(tagged([1.0], k, run))
+        act.publish(Float64MultiArray(data=[1e308, 1e308]))       # no tag
+        rogue_act.publish(tagged([90.0, -90.0], k, run))           # plausible, foreign
+        act.publish(tagged([0.0, 0.0], k, run))
 
     def on_clock(msg):
-        dist.publish(Float64MultiArray(data=[math.inf]))
-        dist.publish(Float64MultiArray(data=[1.0, 2.0]))
-        dist.publish(Float64MultiArray(data=[0.0]))
+        t_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+        k = round(t_ns * 1000 / 1e9)
+        dist.publish(tagged([math.inf], k, 'r7'))
+        dist.publish(tagged([1.0, 2.0], k, 'r7'))
+        rogue_dist.publish(tagged([7.0], k, 'r7'))
+        dist.publish(tagged([0.0], k - 1, 'r7') if k else tagged([0.0], k, 'other-run'))
+        dist.publish(tagged([0.0], k, 'r7'))
 
     tester.create_subscription(Float64MultiArray, '/beam/sensor_voltage', on_sensor, data_qos())
     tester.create_subscription(Clock, '/clock', on_clock, data_qos())
@@ -165,15 +204,23 @@ def test_plant_drops_malformed_inputs_and_never_applies_them(tester, ros_domain,
                                lambda m: states.append(list(m.data)), data_qos())
     proc = Proc('plant_node', ['--ros-args', '--params-file', params], ros_domain, tmp_path)
     try:
-        assert spin_until(tester, lambda: proc.popen.poll() is not None, 60.0)
+        assert spin_until(tester, lambda: proc.popen.poll() is not None, 90.0)
         spin_until(tester, lambda: len(states) >= 50, 5.0)
     finally:
         proc.stop()
+        rogue.destroy_node()
+        ctx.try_shutdown()
     out = proc.text()
     assert proc.popen.returncode == 0, out[-800:]
-    assert '"state": "done", "steps": 50' in out
-    assert '"/beam/actuator_voltage": 100, "/beam/disturbance": 100' in out
+    stats = json.loads(next(l for l in out.splitlines() if l.startswith('stats '))[6:])
+    assert stats['state'] == 'done' and stats['steps'] == 50
     assert len(states) == 50 and all(v == 0.0 for s in states for v in s)
+    act_in, dist_in = stats['inputs']['/beam/actuator_voltage'], stats['inputs']['/beam/disturbance']
+    assert act_in['foreign'] == {'/rogue': 50} and dist_in['foreign'] == {'/rogue': 50}
+    assert act_in['refused']['non-finite'] == 50 and act_in['refused']['length'] == 50
+    assert act_in['refused']['untagged'] == 50
+    assert dist_in['refused']['non-finite'] == 50 and dist_in['refused']['length'] == 50
+    assert dist_in['refused']['duplicate'] + dist_in['refused'].get('other run', 0) == 50
 
 
 def test_help_lists_parameters_without_ros(tmp_path):

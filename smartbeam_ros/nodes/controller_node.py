@@ -30,10 +30,11 @@ from .. import topics
 from ..node_params import CONTROLLER_NODE, node_table
 from ..params import ConfigError
 from ..qos import data_qos
+from ..steps import Refused
 from .common import FastSpinner, apply_realtime_priority, run_node
 from .estop import EmergencyStop
 from .parameters import install_validator, make_node
-from .tagged import TaggedInput, TaggedPublisher
+from .tagged import Held, TaggedInput, TaggedPublisher
 
 SUMMARY = ('Modal vibration controller (off, pd, psmc_aac): sensor voltages in, actuator '
            'voltages out, one answer per sample.')
@@ -130,7 +131,9 @@ class ControllerNode:
     def _on_sensor(self, raw, info):
         try:
             v_s, k, run, _, _ = self.sensor.take(raw, info)
-        except Exception as exc:  # steps.Refused: counted, never used
+        except Held:
+            return
+        except Refused as exc:
             self.sensor.refuse(exc)
             return
         if self.pending is not None:
@@ -138,6 +141,8 @@ class ControllerNode:
         self.pending = (np.asarray(v_s), k, run)
 
     def _answer(self):
+        for raw, info in self.sensor.released():
+            self._on_sensor(raw, info)
         if self.pending is None:
             return
         v_s, k, run = self.pending

@@ -58,6 +58,7 @@ class DisturbanceNode:
         self.clock_drops = Drops(node, topics.CLOCK)
         self.run: dict | None = None     # the plant's 'running' status
         self._early: list[int] = []      # /clock ticks that arrived before it
+        self._unnamed: list = []         # ticks of a publisher discovery has not named yet
         self.subs = []
         if self.p['trigger'] == 'clock':
             self.subs.append(node.create_subscription(Clock, topics.CLOCK, self._on_clock, qos))
@@ -94,6 +95,9 @@ class DisturbanceNode:
         if not self.plant.accepts(gid):
             self._refresh_peers()
             if not self.plant.accepts(gid):
+                if self.plant.unresolved(gid) and len(self._unnamed) < 10_000:
+                    self._unnamed.append((msg, info))  # answered once discovery names it
+                    return
                 name = self.plant.refuse(gid)
                 self.clock_drops.drop(f'from foreign publisher {name}', 'foreign')
                 return
@@ -126,8 +130,13 @@ class DisturbanceNode:
             if self.p['trigger'] == 'clock':
                 while running(self.node):
                     spinner.spin_once(0.05)
-                    if self.run is None:
+                    if self.run is None or self._unnamed:
                         self._refresh_peers()
+                    if self._unnamed and not any(self.plant.unresolved(bytes(i['publisher_gid']['data']))
+                                                 for _, i in self._unnamed):
+                        ticks, self._unnamed = self._unnamed, []
+                        for msg, info in ticks:
+                            self._on_clock(msg, info)
                 return
             self._spin_timer(spinner)
 

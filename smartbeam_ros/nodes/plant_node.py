@@ -49,7 +49,7 @@ from ..steps import LockstepInput, RealtimeLoopStats, Refused, StepError
 from .common import STOP_REASON, FastSpinner, apply_realtime_priority, run_node, running
 from .estop import EmergencyStop
 from .parameters import install_validator, make_node
-from .tagged import TaggedInput, TaggedPublisher
+from .tagged import Held, TaggedInput, TaggedPublisher
 
 SUMMARY = ('Galerkin modal beam with piezo patches: publishes sensor voltages and the modal '
            'state, applies actuator voltages and the disturbance (lockstep or real time).')
@@ -150,16 +150,18 @@ class PlantNode:
     def _on_actuator(self, raw, info):
         now = time.monotonic_ns()
         try:
-            v, k, run, gid, seq = self.act.take(raw, info)
+            v, k, run, gid, lost = self.act.take(raw, info)
             if self.done:
                 return
             if self.lockstep:
-                self.act_steps.offer(k, run, v, self.act.source(info), gid, seq)
+                self.act_steps.offer(k, run, v, self.act.source(info), lost)
             else:
                 if run != self.run:
                     raise Refused(f'run {run!r} is not this run ({self.run!r})', 'other run')
                 self.rt.command(k, self.k, now)
                 self.v_hold, self.k_hold, self.last_cmd_ns = np.asarray(v), k, now
+        except Held:
+            return
         except Refused as exc:
             self.act.refuse(exc)
             return
@@ -171,11 +173,11 @@ class PlantNode:
 
     def _on_disturbance(self, raw, info):
         try:
-            v, k, run, gid, seq = self.dist.take(raw, info)
+            v, k, run, gid, lost = self.dist.take(raw, info)
             if self.done:
                 return
             if self.lockstep:
-                self.dist_steps.offer(k, run, v[0], self.dist.source(info), gid, seq)
+                self.dist_steps.offer(k, run, v[0], self.dist.source(info), lost)
             else:
                 if run != self.run:
                     raise Refused(f'run {run!r} is not this run ({self.run!r})', 'other run')
@@ -184,6 +186,8 @@ class PlantNode:
                 if k > self.k + _MAX_LOOKAHEAD:
                     raise Refused(f'h for sample {k} is too far ahead (now {self.k})', 'future')
                 self.h_values[k] = v[0]
+        except Held:
+            return
         except Refused as exc:
             self.dist.refuse(exc)
             return
@@ -260,7 +264,8 @@ class PlantNode:
         if self.done:
             return
         # The simulated beam stops here; a DAQ plant would write 0 V to its amplifier now.
-        self.node.get_logger().error(f'{reason}; amplifier output set to zero')
+        log = self.node.get_logger().info if reason in STOP_REASON else self.node.get_logger().error
+        log(f'{reason}; amplifier output set to zero')
         if state == 'failed' and self.estop.request is None:
             self.estop.raise_stop(reason, PLANT_NODE, self.run, self.k)
         self._finish(state, reason, amplifier_output='zero')
@@ -312,6 +317,9 @@ class PlantNode:
             self.node.get_logger().info(f'run {self.run} complete: {self.k} steps')
             if not self.lockstep:
                 self.node.get_logger().info('real-time: ' + json.dumps(body['realtime']))
+        elif STOP_REASON and reason == STOP_REASON[0]:
+            # Stopped by a signal: an orderly stop (whoever sent it knows the run ended early).
+            self.node.get_logger().info(f'run {self.run} {reason} at step {self.k}')
         else:
             self.exit_code = 1
             print(f'{PLANT_NODE}: error: {reason}', file=sys.stderr, flush=True)
@@ -387,6 +395,10 @@ class PlantNode:
             executor.spin_once(0.05)
 
     def _check_peers(self) -> bool:
+        for raw, info in self.act.released():
+            self._on_actuator(raw, info)
+        for raw, info in self.dist.released():
+            self._on_disturbance(raw, info)
         for inp in (self.act, self.dist):
             inp.poll()
             if inp.conflict:

@@ -86,6 +86,8 @@ class RecorderNode:
         self.tags: dict[str, list[int]] = {}
         self.peers: dict[str, PeerFilter] = {}
         self.subs = []
+        self.callbacks = {}
+        self.held: dict[tuple, list] = {}   # (topic, gid) -> messages of a publisher not yet named
         self.drops = Drops(node, 'the recorded topics', what='not recorded: message on')
         data = data_qos(p['qos_depth'])
         for name in p['topics']:
@@ -97,7 +99,8 @@ class RecorderNode:
                 self.tags[name] = []
             if name in owner:
                 self.peers[name] = PeerFilter(name, owner[name])
-            sub = node.create_subscription(message_class(type_name), name, self._callback(name),
+            self.callbacks[name] = self._callback(name)
+            sub = node.create_subscription(message_class(type_name), name, self.callbacks[name],
                                            qos, raw=True)
             self.subs.append((name, sub))
         from rosgraph_msgs.msg import Clock
@@ -134,15 +137,19 @@ class RecorderNode:
         from rclpy.serialization import deserialize_message
         from std_msgs.msg import Float64MultiArray
 
-        def on_message(data, info):
+        def on_message(data, info, released=False):
             if self.failed_write:
                 return
-            if peers is not None:
+            if peers is not None and not released:
                 gid = bytes(info['publisher_gid']['data'])
                 if not peers.accepts(gid):
                     self._refresh(name)
                     if not peers.accepts(gid):
-                        self.drops.drop(f'{name} from {peers.refuse(gid)}', 'foreign')
+                        if peers.unresolved(gid):
+                            # Not named by discovery yet: kept until it is (peer or foreign).
+                            self.held.setdefault((name, gid), []).append((data, info, self._now_ns()))
+                        else:
+                            self.drops.drop(f'{name} from {peers.refuse(gid)}', 'foreign')
                         return
             if tags is not None:
                 try:
@@ -153,7 +160,7 @@ class RecorderNode:
                 tags.append(tag[0] if tag else -1)
             counts[name] += 1
             try:
-                writer.write(name, data, self._now_ns(), info['source_timestamp'])
+                writer.write(name, data, released or self._now_ns(), info['source_timestamp'])
             except self._BagError as exc:
                 self._write_failed(exc)
         return on_message
@@ -172,6 +179,22 @@ class RecorderNode:
         for topic, peers in (self.peers.items() if force else [(name, self.peers[name])]):
             infos = self.node.get_publishers_info_by_topic(topic)
             peers.update((i.node_name, i.node_namespace, bytes(i.endpoint_gid)) for i in infos)
+
+    def _release_held(self) -> None:
+        """Write what publishers named since as peers sent; drop what foreign ones sent."""
+        if not self.held:
+            return
+        self._refresh('', force=True)
+        for (name, gid), items in list(self.held.items()):
+            peers = self.peers[name]
+            if peers.accepts(gid):
+                del self.held[(name, gid)]
+                for data, info, log_ns in items:
+                    self.callbacks[name](data, info, released=log_ns)
+            elif not peers.unresolved(gid):
+                del self.held[(name, gid)]
+                for _ in items:
+                    self.drops.drop(f'{name} from {peers.refuse(gid)}', 'foreign')
 
     def _on_clock(self, msg):
         self._sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
@@ -229,6 +252,7 @@ class RecorderNode:
     def _spin(self, executor):
         while running(self.node) and self.final is None and not self.failed_write:
             executor.spin_once(0.1)
+            self._release_held()
             if self._plant_gone():
                 self.problems.append(f'{self.peers[topics.SENSOR].expected if topics.SENSOR in self.peers else "the plant"} '
                                      'disappeared without announcing the end of its run')
@@ -252,6 +276,7 @@ class RecorderNode:
         last_total, quiet_since = -1, time.monotonic()
         while self.node.context.ok() and time.monotonic() < deadline and not self.failed_write:
             executor.spin_once(0.02)
+            self._release_held()
             complete, _ = completeness.check(self.final, self._streams(), self.final.get('mode'))
             total = sum(self.counts.values())
             if total != last_total:
@@ -265,6 +290,9 @@ class RecorderNode:
         complete, why = (completeness.check(self.final, self._streams(), self.final.get('mode'))
                          if self.final else (False, []))
         problems = self.problems + why
+        for (name, gid), items in self.held.items():
+            problems.append(f'{len(items)} messages on {name} from a publisher discovery never named '
+                            f'(gid {gid.hex()[:12]}) were not recorded')
         foreign = {t: dict(p.foreign) for t, p in self.peers.items() if p.foreign}
         return {'complete': bool(complete) and not self.problems, 'problems': problems,
                 'counts': dict(self.counts), 'foreign': foreign}

@@ -15,11 +15,17 @@ from __future__ import annotations
 import math
 import time
 
-from ..steps import PeerFilter, Refused
+from ..steps import PeerFilter, Refused, SequenceWatch
+
+_HOLD_LIMIT = 5000      # messages of publishers discovery has not named yet, per input
 from ..topics import parse_sample_label, sample_label
 
 _PEER_REFRESH_S = 0.2   # at most this often on an unknown publisher
 _PEER_POLL_S = 1.0      # and this often anyway (a restarted peer appears)
+
+
+class Held(Exception):
+    """A message kept until discovery says whose publisher sent it (TaggedInput.released)."""
 
 
 class TaggedPublisher:
@@ -51,22 +57,23 @@ class TaggedPublisher:
 
 
 class Drops:
-    """Counts refused input by reason and warns at most once per ``period`` seconds."""
+    """Counts refused input by kind and warns at most once per ``period`` seconds per kind
+    (so a flood of one kind never hides the first message of another)."""
 
     def __init__(self, node, topic: str, period: float = 2.0, what: str = 'dropped message on'):
         self.node, self.topic, self.period, self.what = node, topic, period, what
         self.count = 0
         self.by_reason: dict[str, int] = {}
-        self._last = -math.inf
+        self._last: dict[str, float] = {}
 
     def drop(self, why: str, kind: str | None = None) -> None:
         self.count += 1
         key = kind or why
-        self.by_reason[key] = self.by_reason.get(key, 0) + 1
+        n = self.by_reason[key] = self.by_reason.get(key, 0) + 1
         now = time.monotonic()
-        if now - self._last >= self.period:
-            self._last = now
-            self.node.get_logger().warning(f'{self.what} {self.topic} ({why}); {self.count} so far')
+        if now - self._last.get(key, -math.inf) >= self.period:
+            self._last[key] = now
+            self.node.get_logger().warning(f'{self.what} {self.topic} ({why}); {n} of this kind so far')
 
 
 class TaggedInput:
@@ -80,6 +87,8 @@ class TaggedInput:
         self.drops = Drops(node, topic)
         self._next_refresh = 0.0
         self._next_poll = 0.0
+        self.held: dict[bytes, list] = {}   # gid -> [(raw, info)] while it is unresolved
+        self.sequences = SequenceWatch()    # of every message of an accepted publisher
 
     # ---------------------------------------------------------------- peers
     def refresh(self, force: bool = False) -> None:
@@ -109,35 +118,66 @@ class TaggedInput:
 
     # ---------------------------------------------------------------- decoding
     def take(self, raw: bytes, info):
-        """(values, k, run, gid, sequence number) of an acceptable message; else Refused."""
+        """(values, k, run, gid, lost) of an acceptable message, ``lost`` the messages of its
+        publisher that never arrived before it (publication sequence numbers); else Refused."""
         gid = bytes(info['publisher_gid']['data'])
         if self.peers is not None:
             if not self.peers.accepts(gid):
                 self.refresh()
                 if not self.peers.accepts(gid):
+                    if self.peers.unresolved(gid):
+                        self._hold(gid, raw, info)
+                        raise Held()
                     name = self.peers.refuse(gid)
                     raise Refused(f'from foreign publisher {name}; only {self.peers.expected} drives '
                                   f'{self.topic}', 'foreign')
             self.peers.heard(gid, time.monotonic())
+        # Every message of the publisher counts, also those refused below: they were delivered.
+        lost = self.sequences.check(gid, info.get('publication_sequence_number'))
         from rclpy.serialization import deserialize_message
         from std_msgs.msg import Float64MultiArray
         try:
             msg = deserialize_message(raw, Float64MultiArray)
         except Exception:  # noqa: BLE001 - bytes from the network
-            raise Refused('not a std_msgs/Float64MultiArray') from None
+            raise Refused('not a std_msgs/Float64MultiArray', 'undecodable') from None
         dims = msg.layout.dim
         tag = parse_sample_label(dims[-1].label) if dims else None
         if tag is None:
             raise Refused('no sample tag (the last layout dimension must be labelled '
-                          "'k=<sample> run=<run id>')")
+                          "'k=<sample> run=<run id>')", 'untagged')
         data = msg.data
         if len(data) != self.width:
-            raise Refused(f'{len(data)} values, expected {self.width}')
+            raise Refused(f'{len(data)} values, expected {self.width}', 'length')
         values = [float(v) for v in data]
         for i, v in enumerate(values):
             if not math.isfinite(v):
-                raise Refused(f'value {i} is {"NaN" if v != v else v}')
-        return values, tag[0], tag[1], gid, info.get('publication_sequence_number')
+                raise Refused(f'value {i} is {"NaN" if v != v else v}', 'non-finite')
+        return values, tag[0], tag[1], gid, lost
+
+    def _hold(self, gid: bytes, raw, info) -> None:
+        queue = self.held.setdefault(gid, [])
+        if len(queue) >= _HOLD_LIMIT:
+            self.drops.drop(f'from a publisher discovery has not named in {_HOLD_LIMIT} messages',
+                            'unresolved')
+            return
+        queue.append((raw, info))
+
+    def released(self) -> list:
+        """Held messages whose publisher discovery has since named as the peer, in order
+        (those of a publisher named as foreign are counted and dropped)."""
+        if not self.held:
+            return []
+        self.refresh()
+        out = []
+        for gid in list(self.held):
+            if self.peers.accepts(gid):
+                out += self.held.pop(gid)
+            elif not self.peers.unresolved(gid):
+                name = self.peers.source(gid)
+                for _ in self.held.pop(gid):
+                    self.peers.refuse(gid)
+                    self.drops.drop(f'from foreign publisher {name}', 'foreign')
+        return out
 
     def refuse(self, exc: Refused) -> None:
         self.drops.drop(str(exc), getattr(exc, 'kind', None))
@@ -146,4 +186,9 @@ class TaggedInput:
         out = {'refused': dict(self.drops.by_reason)}
         if self.peers is not None and self.peers.foreign:
             out['foreign'] = dict(self.peers.foreign)
+        held = sum(len(q) for q in self.held.values())
+        if held:
+            out['unresolved'] = held   # publishers discovery never named: not applied
+        if self.sequences.lost:
+            out['lost'] = self.sequences.lost
         return out
