@@ -96,6 +96,10 @@ PEER_DISTURBANCE = peer_param('disturbance', DISTURBANCE_NODE)
 
 CONTROLLER_LOOP_PARAMS = spec_table([
     PEER_PLANT,
+    ParamSpec('queued_samples', 'newest', 'string',
+              'When several sensor samples are queued: newest computes from the newest and skips the '
+              'older ones (real time: never act on stale data); all answers each one in order '
+              '(replays and offline processing)', choices=('newest', 'all')),
     ParamSpec('stability.plant_model', '', 'string',
               "JSON object of the plant's model parameters (beam.*, piezo.*, load.*) for the "
               'stability check of a parameter change; empty: the check uses the controller\'s own '

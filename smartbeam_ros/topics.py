@@ -16,7 +16,9 @@ one of this run.
 """
 from __future__ import annotations
 
+import json
 import re
+import time
 
 SENSOR = '/beam/sensor_voltage'
 ACTUATOR = '/beam/actuator_voltage'
@@ -104,3 +106,18 @@ def layout(topic: str, n_modes: int = 0, n_sensors: int = 0, n_actuators: int = 
         return [(','.join(DIAGNOSTIC_ROWS), rows, rows * n_modes), ('mode', n_modes, n_modes)]
     raise KeyError(topic)
 
+
+
+def stop_message(reason: str, source: str, run: str = '', k: int | None = None) -> str:
+    """The JSON of an emergency-stop request on EMERGENCY_STOP."""
+    return json.dumps({'stop': True, 'reason': reason, 'source': source, 'run': run, 'k': k,
+                       'wall_ns': time.time_ns()})
+
+
+def parse_stop(text: str) -> dict | None:
+    """The emergency-stop request in a message, or None when it is not one."""
+    try:
+        body = json.loads(text)
+    except ValueError:
+        return None
+    return body if isinstance(body, dict) and body.get('stop') is True else None

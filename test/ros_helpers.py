@@ -56,3 +56,34 @@ def tag_of(msg):
     """(k, run) of a received Float64MultiArray's sample tag, or None."""
     from smartbeam_ros.topics import parse_sample_label
     return parse_sample_label(msg.layout.dim[-1].label) if msg.layout.dim else None
+
+
+LOCKSTEP = {'controller_node': {'use_sim_time': True}, 'disturbance_node': {'use_sim_time': True},
+            'plant_node': {'wait_for_recorder': True, 'progress_interval': 0.05},
+            'recorder_node': {'use_sim_time': True}}
+
+
+def start_graph(cfg, tmp_path, domain, extra):
+    params = str(tmp_path / 'params.yaml')
+    cfg.write_node_params(params, extra)
+    from smartbeam_ros.graph import Graph
+    graph = Graph(ros_env(domain), str(tmp_path))
+    args = ['--ros-args', '--params-file', params]
+    lines = []
+    graph.start('recorder_node', args, 'recorder_node')
+    graph.start('controller_node', args, 'controller_node')
+    graph.start('disturbance_node', args, 'disturbance_node')
+    plant = graph.start('plant_node', args, 'plant_node', on_line=lines.append)
+    return graph, plant, lines, args
+
+
+def wait_progress(lines, k, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in list(lines):
+            if line.startswith('progress ') and int(line.split()[1].split('/')[0]) >= k:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f'plant did not reach step {k}: {lines[-3:]}')
+
+

@@ -16,9 +16,11 @@ import pytest
 from smartbeam_ros import topics
 from smartbeam_ros.bag import BagReader
 from smartbeam_ros.experiment import run_graph, simulate_config
-from smartbeam_ros.graph import Graph, ros_env
+from smartbeam_ros.graph import Graph, ros_env  # noqa: F401
 from smartbeam_ros.node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE
 from smartbeam_ros.runconfig import build_run_config
+
+from ros_helpers import start_graph, wait_progress
 
 CASES = [(c, d) for c in ('off', 'pd', 'psmc_aac') for d in ('impulse', 'sine')]
 
@@ -118,38 +120,15 @@ def test_smartbeam_run_ctrl_c_stops_every_process(tmp_path, ros_domain):
             os.kill(pid, signal.SIGKILL)
 
 
-def _start_graph(cfg, tmp_path, domain, extra):
-    params = str(tmp_path / 'params.yaml')
-    cfg.write_node_params(params, extra)
-    graph = Graph(ros_env(domain), str(tmp_path))
-    args = ['--ros-args', '--params-file', params]
-    lines = []
-    graph.start('recorder_node', args, RECORDER_NODE)
-    graph.start('controller_node', args, CONTROLLER_NODE)
-    graph.start('disturbance_node', args, DISTURBANCE_NODE)
-    plant = graph.start('plant_node', args, PLANT_NODE, on_line=lines.append)
-    return graph, plant, lines, args
-
-
-def _wait_progress(lines, k, timeout=60.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for line in list(lines):
-            if line.startswith('progress ') and int(line.split()[1].split('/')[0]) >= k:
-                return
-        time.sleep(0.05)
-    raise AssertionError(f'plant did not reach step {k}: {lines[-3:]}')
-
-
 def test_lockstep_reports_a_node_that_stops_answering(tmp_path, ros_domain):
     cfg = build_run_config('pd', 'impulse', duration=60.0)
     lockstep = {CONTROLLER_NODE: {'use_sim_time': True}, DISTURBANCE_NODE: {'use_sim_time': True},
                 PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.1,
                              'step_timeout': 1.0},
                 RECORDER_NODE: {'use_sim_time': True, 'output': str(tmp_path / 'bag')}}
-    graph, plant, lines, _ = _start_graph(cfg, tmp_path, ros_domain, lockstep)
+    graph, plant, lines, _ = start_graph(cfg, tmp_path, ros_domain, lockstep)
     try:
-        _wait_progress(lines, 200)
+        wait_progress(lines, 200)
         controller = next(p for p in graph.procs if p.name == CONTROLLER_NODE)
         controller.popen.kill()
         start = time.monotonic()
@@ -174,13 +153,13 @@ def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
                 PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.1,
                              'watchdog_timeout': 0.05, 'qos_depth': 1000},
                 RECORDER_NODE: {'output': str(tmp_path / 'bag'), 'qos_depth': 1000}}
-    graph, plant, lines, args = _start_graph(cfg, tmp_path, ros_domain, realtime)
+    graph, plant, lines, args = start_graph(cfg, tmp_path, ros_domain, realtime)
     try:
-        _wait_progress(lines, 1500)
+        wait_progress(lines, 1500)
         controller = next(p for p in graph.procs if p.name == CONTROLLER_NODE)
         controller.popen.kill()
         controller.popen.wait()
-        _wait_progress(lines, 2500)
+        wait_progress(lines, 2500)
         graph.start('controller_node', args, 'controller_node_2')
         plant.popen.wait(timeout=60)
         recorder = next(p for p in graph.procs if p.name == RECORDER_NODE)
@@ -229,7 +208,7 @@ def test_switching_mid_run_through_the_parameter_service(tmp_path, ros_domain):
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     client = node.create_client(SetParameters, '/controller_node/set_parameters')
-    graph, plant, lines, _ = _start_graph(cfg, tmp_path, ros_domain, lockstep)
+    graph, plant, lines, _ = start_graph(cfg, tmp_path, ros_domain, lockstep)
 
     def call(name, value):
         req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
@@ -244,9 +223,9 @@ def test_switching_mid_run_through_the_parameter_service(tmp_path, ros_domain):
         deadline = time.monotonic() + 30
         while not client.service_is_ready() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
-        _wait_progress(lines, 600)
+        wait_progress(lines, 600)
         assert call('pd.kd', [50.0]).successful
-        _wait_progress(lines, 1600)
+        wait_progress(lines, 1600)
         rejected = call('controller_type', 'nonsense')
         assert not rejected.successful and 'controller_type' in rejected.reason
         assert call('controller_type', 'off').successful

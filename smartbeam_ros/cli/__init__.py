@@ -15,7 +15,7 @@ import sys
 from ..params import ConfigError
 
 # One module per command, each with register(subparsers), in help order.
-SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay')
+SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay', 'estop')
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -127,6 +127,7 @@ def run_node(name: str, summary: str, specs_fn: Callable[[], Mapping[str, ParamS
         if node is not None and hasattr(node, 'close'):
             try:
                 node.close()
+                code = code or getattr(node, 'exit_code', 0)  # closing can find a problem too
             except Exception as exc:  # a failing close must still let the others run
                 print(f'{name}: error while closing: {one_line(exc)}', file=sys.stderr, flush=True)
                 code = code or 1

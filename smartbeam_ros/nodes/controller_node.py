@@ -74,6 +74,7 @@ class ControllerNode:
                                             raw=True)
         self.estop = EmergencyStop(node, self._on_estop)
         self.stopped = False
+        self.every_sample = p['queued_samples'] == 'all'
         self.pending = None            # the newest sample of the current batch
         self.last = None               # (k, run) of the last sample answered
         self.skipped = 0
@@ -137,12 +138,18 @@ class ControllerNode:
             self.sensor.refuse(exc)
             return
         if self.pending is not None:
-            self.skipped += 1  # an older sample in the same batch: computing on it would be stale
+            if self.every_sample:
+                self._answer_pending()
+            else:
+                self.skipped += 1  # an older sample in the same batch: computing on it would be stale
         self.pending = (np.asarray(v_s), k, run)
 
     def _answer(self):
         for raw, info in self.sensor.released():
             self._on_sensor(raw, info)
+        self._answer_pending()
+
+    def _answer_pending(self):
         if self.pending is None:
             return
         v_s, k, run = self.pending

@@ -18,21 +18,7 @@ import json
 import time
 
 from ..qos import latched_qos
-from ..topics import EMERGENCY_STOP
-
-
-def stop_message(reason: str, source: str, run: str = '', k: int | None = None) -> str:
-    return json.dumps({'stop': True, 'reason': reason, 'source': source, 'run': run, 'k': k,
-                       'wall_ns': time.time_ns()})
-
-
-def parse_stop(text: str) -> dict | None:
-    """The stop request in a message, or None when it is not one."""
-    try:
-        body = json.loads(text)
-    except ValueError:
-        return None
-    return body if isinstance(body, dict) and body.get('stop') is True else None
+from ..topics import EMERGENCY_STOP, parse_stop, stop_message
 
 
 class EmergencyStop:

@@ -266,9 +266,10 @@ class PlantNode:
         # The simulated beam stops here; a DAQ plant would write 0 V to its amplifier now.
         log = self.node.get_logger().info if reason in STOP_REASON else self.node.get_logger().error
         log(f'{reason}; amplifier output set to zero')
-        if state == 'failed' and self.estop.request is None:
-            self.estop.raise_stop(reason, PLANT_NODE, self.run, self.k)
         self._finish(state, reason, amplifier_output='zero')
+        if state == 'failed' and self.estop.request is None and self.node.context.ok():
+            # tell the controller too: it commands zero from now on
+            self.estop.raise_stop(reason, PLANT_NODE, self.run, self.k)
 
     def _wait_acked(self) -> list[str]:
         """Every reliable subscriber has the plant's samples; the topics where not in time."""
