@@ -53,6 +53,10 @@ def check(status: Mapping | None, streams: Mapping[str, np.ndarray], mode: str |
     state = status.get('state')
     steps = int(status.get('steps') or 0)
     planned = status.get('n_steps')
+    if state == 'running':
+        problems.append('the plant never announced the end of its run (it died, or the recording '
+                        'stopped first)')
+        return False, problems
     if state != ENDED_AS_PLANNED:
         why = status.get('reason') or 'no reason given'
         problems.append(f'the run ended early ({state} at step {steps}'

@@ -128,7 +128,7 @@ def simulation_status(result, run: str) -> dict:
 # ------------------------------------------------------------- reading
 def plant_status(reader) -> dict | None:
     """The plant's final status of a bag: the recorder's Metadata record, else the last
-    final message on /beam/plant_status."""
+    message on /beam/plant_status ('running' when the run never ended in the recording)."""
     import json
     record = reader.records.get('plant_status')
     if record:
@@ -149,8 +149,8 @@ def plant_status(reader) -> dict | None:
             status = json.loads(deserialize_message(data, String).data)
         except Exception:  # noqa: BLE001 - a foreign message on the topic
             continue
-        if isinstance(status, dict) and status.get('state') in ('done', 'failed', 'stopped'):
-            final = status
+        if isinstance(status, dict) and status.get('state') in ('running', 'done', 'failed', 'stopped'):
+            final = status   # the last one; 'running' when the plant never announced an end
     return final
 
 

@@ -271,11 +271,11 @@ class PlantNode:
             # tell the controller too: it commands zero from now on
             self.estop.raise_stop(reason, PLANT_NODE, self.run, self.k)
 
-    def _wait_acked(self) -> list[str]:
+    def _wait_acked(self, seconds: float) -> list[str]:
         """Every reliable subscriber has the plant's samples; the topics where not in time."""
         from rclpy.duration import Duration
         late = []
-        timeout = Duration(seconds=self.p['ack_timeout'])
+        timeout = Duration(seconds=seconds)
         for pub in (self.sensor_pub.publisher, self.state_pub.publisher, self.applied_pub.publisher,
                     self.clock_pub):
             if pub is None:
@@ -306,12 +306,18 @@ class PlantNode:
                              'clipped_samples': [int(c) for c in self.plant.clip_count]}
         body['inputs'] = self._inputs_summary()
         if self._rclpy.ok():
-            late = self._wait_acked()
-            if late:
-                body['unacknowledged'] = late
-                self.node.get_logger().warning('not every subscriber acknowledged '
-                                               + ', '.join(late) + ' within ack_timeout')
-            body = self._status(state, **body)
+            if state == 'done':
+                # Nothing lost: every subscriber has the samples before the run is announced done.
+                late = self._wait_acked(self.p['ack_timeout'])
+                if late:
+                    body['unacknowledged'] = late
+                    self.node.get_logger().warning('not every subscriber acknowledged '
+                                                   + ', '.join(late) + ' within ack_timeout')
+                body = self._status(state, **body)
+            else:
+                # An ended run is announced at once (a dead peer never acknowledges).
+                body = self._status(state, **body)
+                self._wait_acked(0.5)
         self.final = body
         print('stats ' + json.dumps(body), flush=True)
         if state == 'done':

@@ -1,0 +1,345 @@
+"""Trustworthy runs: nothing lost, nothing silent, no orphan, no hang.
+
+Each test reproduces a case the first landing got wrong (see the reliability issue) and
+checks the run's own account against something independent: the in-process oracle, the
+bag read back by rosbags, the test's own clock and bookkeeping, the process table.
+"""
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from ros_helpers import Proc, spin_until, tag_of, tagged
+
+from smartbeam_ros import metrics, topics
+from smartbeam_ros.bag import BagReader
+from smartbeam_ros.experiment import simulate_config
+from smartbeam_ros.runconfig import build_run_config
+
+
+def _cli(*args, **kw):
+    return subprocess.Popen([sys.executable, '-m', 'smartbeam_ros.cli', *args],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def node_pids(domain: int) -> list[int]:
+    """Processes on this machine that are smartbeam nodes in the given domain."""
+    pids = []
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f'/proc/{entry}/cmdline', 'rb') as f:
+                cmd = f.read().decode(errors='replace')
+            with open(f'/proc/{entry}/environ', 'rb') as f:
+                env = f.read().decode(errors='replace').split('\0')
+        except OSError:
+            continue
+        if 'smartbeam_ros' in cmd and f'ROS_DOMAIN_ID={domain}' in env and '_node' in cmd:
+            pids.append(int(entry))
+    return pids
+
+
+def _kill_all(domain):
+    for pid in node_pids(domain):
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def _wait_nodes(domain, n, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while len(node_pids(domain)) < n and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return len(node_pids(domain)) >= n
+
+
+def _wait_gone(domain, timeout=20.0):
+    deadline = time.monotonic() + timeout
+    while node_pids(domain) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    return node_pids(domain) == []
+
+
+def _node_pid(domain, exe):
+    for pid in node_pids(domain):
+        with open(f'/proc/{pid}/cmdline', 'rb') as f:
+            if exe.encode() in f.read():
+                return pid
+    return None
+
+
+# ------------------------------------------------------------------ settling
+def test_a_ringing_record_that_ends_near_a_zero_crossing_is_not_settled():
+    rate, f = 1000.0, 12.35
+    t = np.arange(0, 2000) / rate
+    end = 1.0
+    # decays slowly: still 10 % of its peak at the end; the record ends at a zero crossing
+    q = np.where(t < end, 0.0, np.exp(-(t - end) / 0.5) * np.sin(2 * np.pi * f * (t - end)))
+    n = int(np.flatnonzero(np.diff(np.sign(q[-200:])) != 0)[-1]) + len(t) - 200 + 1
+    t, q = t[:n], q[:n]
+    assert abs(q[-1]) < 0.02 * np.abs(q).max()        # the last sample is inside the band
+    window = metrics.settling_window([f])
+    assert window == pytest.approx(3 / f)
+    assert metrics.settling_times(t, q[:, None], end)[0] is not None  # the old rule: "settled" ...
+    assert metrics.settling_times(t, q[:, None], end, window) == [None]   # ... the band rule does not
+    # a record that goes on in the band for three periods settles at its last exceedance
+    t2 = np.arange(0, 4000) / rate
+    q2 = np.where(t2 < end, 0.0, np.exp(-(t2 - end) / 0.05) * np.sin(2 * np.pi * f * (t2 - end)))
+    outside = np.flatnonzero((t2 >= end) & (np.abs(q2) > 0.02 * np.abs(q2).max()))
+    expected = round(float(t2[outside[-1]] - end), 9)
+    assert metrics.settling_times(t2, q2[:, None], end, window) == [expected]
+
+
+# ------------------------------------------------------------------ real-time statistics
+def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_domain, tmp_path):
+    """The tester is the controller (and the disturbance): it answers every sample at once,
+    except samples 300..399 (never) and 600..649 (5 samples late). The plant must count, per
+    sample, 100 + 50 deadline misses plus whatever the machine's scheduling adds, refuse the 50
+    late commands as older than max_command_age = 2, and its latency must agree with the
+    tester's own clock. (The first landing counted every tick after a gap as a miss.)"""
+    from std_msgs.msg import Float64MultiArray
+    from smartbeam_ros.qos import data_qos
+    cfg = build_run_config('pd', 'none', duration=1.0, mode='realtime')
+    params = str(tmp_path / 'p.yaml')
+    cfg.write_node_params(params, {'plant_node': {'peers.controller': 'tester', 'peers.disturbance': 'tester',
+                                                  'qos_depth': 1000, 'max_command_age': 2,
+                                                  'watchdog_timeout': 1.0, 'start_settle': 2.0}})
+    qos = data_qos(1000)
+    act = tester.create_publisher(Float64MultiArray, '/beam/actuator_voltage', qos)
+    dist = tester.create_publisher(Float64MultiArray, '/beam/disturbance', qos)
+    late, sent = {}, {}
+
+    def on_sensor(msg, info):
+        k, run = tag_of(msg)
+        if k in late or 300 <= k < 400:
+            pass
+        elif 600 <= k < 650:
+            late[k] = run
+        else:
+            act.publish(tagged([0.0, 0.0], k, run))
+            sent[k] = (info['source_timestamp'], time.time_ns())
+        for j in [j for j in late if j <= k - 5]:
+            act.publish(tagged([0.0, 0.0], j, late.pop(j)))
+        dist.publish(tagged([0.0], k + 1, run))
+
+    tester.create_subscription(Float64MultiArray, '/beam/sensor_voltage', on_sensor, qos)
+    dist_boot = tester.create_timer(0.001, lambda: None)  # keeps the executor awake
+    proc = Proc('plant_node', ['--ros-args', '--params-file', params], ros_domain, tmp_path)
+    try:
+        assert spin_until(tester, lambda: proc.popen.poll() is not None, 90.0)
+    finally:
+        proc.stop()
+        tester.destroy_timer(dist_boot)
+    out = proc.text()
+    assert proc.popen.returncode == 0, out[-800:]
+    rt = json.loads(next(line for line in out.splitlines() if line.startswith('stats '))[6:])['realtime']
+    assert rt['steps'] == 1000
+    # the designed misses, and at most 10 % of the samples more from scheduling
+    assert 150 <= rt['deadline_misses'] <= 150 + 100, rt
+    assert 45 <= rt['commands_late'] <= 50 + 5, rt
+    assert rt['commands_received'] >= len(sent) - 100
+    # latency: the plant's median against the tester's (publication to answer), same clock
+    mine = np.array([(answer - published) / 1e3 for published, answer in sent.values()])
+    assert rt['latency_us_p50'] >= np.percentile(mine, 50) * 0.5
+    assert rt['latency_us_p50'] <= np.percentile(mine, 50) + 5000
+
+
+# ------------------------------------------------------------------ one time base
+def test_realtime_impulse_matches_lockstep(tmp_path, ros_domain):
+    """t = 0 of the disturbance is the plant's sample 0 in real time too: the impulse run's
+    mode-1 q_rms is within 5 % of the oracle's, and the recorded h(k) equals h(t_k)."""
+    out = tmp_path / 'rt'
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'impulse', '--duration', '3', '--mode', 'realtime',
+             '--out', str(out), '--json', '--domain-id', str(ros_domain))
+    try:
+        stdout, stderr = p.communicate(timeout=180)
+    finally:
+        if p.poll() is None:
+            p.kill()
+        _kill_all(ros_domain)
+    report = json.loads(stdout)
+    assert report['complete'] is True, (report['problems'], stderr[-500:])
+    cfg = build_run_config('pd', 'impulse', duration=3.0)
+    _, ref = simulate_config(cfg)
+    assert report['metrics']['q_rms'][0] == pytest.approx(ref['q_rms'][0], rel=0.05)
+    reader = BagReader(str(out))
+    h = reader.tagged([topics.DISTURBANCE])[topics.DISTURBANCE]
+    dist = cfg.build_disturbance()
+    from smartbeam_ros.simulation import sample_time_ns
+    expected = np.array([dist.value(sample_time_ns(int(k), 1000.0) * 1e-9) for k in h.k])
+    np.testing.assert_array_equal(h.data[:, 0], expected)
+    assert sorted(h.k.tolist()) == list(range(3000))
+
+
+def test_two_realtime_graphs_at_once(tmp_path, ros_domain):
+    """Two real-time runs side by side on two domains: each is complete, or fails loudly with
+    a non-zero exit; both end in bounded time."""
+    procs = [(_cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '5', '--mode', 'realtime',
+                   '--out', str(tmp_path / f'rt{i}'), '--json', '--domain-id', str(ros_domain + 100 * i)), i)
+             for i in (0, 1)]
+    start = time.monotonic()
+    try:
+        for p, i in procs:
+            stdout, stderr = p.communicate(timeout=5 + 120)
+            report = json.loads(stdout)
+            if p.returncode == 0:
+                assert report['ok'] and report['complete'] is True
+                assert BagReader(str(tmp_path / f'rt{i}')).arrays(topics.SENSOR)[1].shape[0] == 5000
+            else:
+                assert report['errors'], report
+    finally:
+        for p, i in procs:
+            if p.poll() is None:
+                p.kill()
+            _kill_all(ros_domain + 100 * i)
+    assert time.monotonic() - start < 5 + 120
+
+
+# ------------------------------------------------------------------ dead nodes
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+@pytest.mark.parametrize('victim', ['controller_node', 'plant_node', 'recorder_node'])
+def test_a_node_killed_mid_run(victim, mode, tmp_path, ros_domain):
+    """SIGKILL one node in the middle of a 10 s run: `smartbeam run` ends in bounded time with
+    a non-zero exit naming what happened; analyze marks the bag incomplete with the reason;
+    the bag the recorder left reads with rosbags (after `smartbeam reindex` when the recorder
+    itself was killed)."""
+    out = tmp_path / 'bag'
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '10', '--mode', mode,
+             '--out', str(out), '--json', '--domain-id', str(ros_domain))
+    try:
+        assert _wait_nodes(ros_domain, 4)
+        mcap = out / 'bag_0.mcap'
+        deadline = time.monotonic() + 60
+        while (not mcap.exists() or mcap.stat().st_size < 200_000) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        killed_at = time.monotonic()
+        os.kill(_node_pid(ros_domain, victim), signal.SIGKILL)
+        stdout, stderr = p.communicate(timeout=90)
+        ended = time.monotonic() - killed_at
+    finally:
+        if p.poll() is None:
+            p.kill()
+        _kill_all(ros_domain)
+    assert p.returncode != 0
+    report = json.loads(stdout)
+    assert any(victim in e for e in report['errors']), report['errors']
+    assert ended < 5.0 + 5.0 + 15.0  # step_timeout + the launcher's slack + the recorder's drain
+    assert node_pids(ros_domain) == []
+    if victim == 'recorder_node':
+        assert report.get('truncated') or not (out / 'metadata.yaml').exists()
+        r = subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli', 'reindex', str(out)],
+                           capture_output=True, text=True, timeout=120)
+        if r.returncode == 2 and 'invalid choice' in r.stderr:
+            pytest.skip('smartbeam reindex is not part of this build')
+        assert r.returncode == 0, r.stderr
+    from rosbags.rosbag2 import Reader
+    with Reader(str(out)) as reader:
+        assert reader.message_count > 0
+    a = subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli', 'analyze', str(out), '--json'],
+                       capture_output=True, text=True, timeout=120)
+    run = json.loads(a.stdout)['runs'][0]
+    assert run['complete'] is False and run['problems'] and a.returncode == 1
+
+
+# ------------------------------------------------------------------ no orphans
+def test_sigterm_of_smartbeam_run_stops_every_node(tmp_path, ros_domain):
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '120', '--mode', 'realtime',
+             '--out', str(tmp_path / 'long'), '--domain-id', str(ros_domain))
+    try:
+        assert _wait_nodes(ros_domain, 4)
+        time.sleep(2.0)
+        p.send_signal(signal.SIGTERM)
+        p.communicate(timeout=60)
+        assert p.returncode != 0
+        assert _wait_gone(ros_domain, 10.0), node_pids(ros_domain)
+        assert not BagReader(str(tmp_path / 'long')).truncated  # closed by the recorder
+    finally:
+        if p.poll() is None:
+            p.kill()
+        _kill_all(ros_domain)
+
+
+def test_nodes_exit_when_smartbeam_run_is_killed(tmp_path, ros_domain):
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '120',
+             '--out', str(tmp_path / 'long'), '--domain-id', str(ros_domain))
+    try:
+        assert _wait_nodes(ros_domain, 4)
+        p.kill()  # SIGKILL: no chance to stop anything itself
+        p.wait()
+        assert _wait_gone(ros_domain, 15.0), node_pids(ros_domain)
+    finally:
+        _kill_all(ros_domain)
+
+
+# ------------------------------------------------------------------ logs
+def test_keep_logs_leaves_no_temporary_directory(tmp_path, ros_domain):
+    import glob
+    import tempfile
+    before = set(glob.glob(os.path.join(tempfile.gettempdir(), 'smartbeam_run_*')))
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '0.2', '--out',
+             str(tmp_path / 'b'), '--keep-logs', str(tmp_path / 'logs'), '--domain-id', str(ros_domain))
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 0, err
+    assert set(glob.glob(os.path.join(tempfile.gettempdir(), 'smartbeam_run_*'))) == before
+    assert (tmp_path / 'logs' / 'plant_node.log').exists()
+
+
+# ------------------------------------------------------------------ nothing lost under load
+def test_nothing_lost_in_lockstep_with_cpu_hogs(tmp_path, ros_domain):
+    hogs = [subprocess.Popen([sys.executable, '-c', 'while True: pass']) for _ in range(2)]
+    try:
+        p = _cli('run', '--controller', 'psmc_aac', '--disturbance', 'sine', '--duration', '1.5', '--out',
+                 str(tmp_path / 'b'), '--json', '--domain-id', str(ros_domain))
+        stdout, stderr = p.communicate(timeout=300)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+        _kill_all(ros_domain)
+    report = json.loads(stdout)
+    assert p.returncode == 0 and report['complete'] is True, (report['errors'], stderr[-500:])
+    cfg = build_run_config('psmc_aac', 'sine', duration=1.5)
+    ref, _ = simulate_config(cfg)
+    _, state = BagReader(str(tmp_path / 'b')).arrays(topics.MODAL_STATE)
+    assert np.max(np.abs(state - np.hstack([ref.q, ref.qdot]))) <= 1e-12
+
+
+# ------------------------------------------------------------------ a full disk
+def _unshare_ok() -> str | None:
+    probe = subprocess.run(['unshare', '-m', 'sh', '-c', 'mkdir -p /tmp/.sb_probe && mount -t tmpfs -o '
+                            'size=64k tmpfs /tmp/.sb_probe && umount /tmp/.sb_probe'],
+                           capture_output=True, text=True)
+    return None if probe.returncode == 0 else (probe.stderr.strip() or 'unshare -m not permitted')
+
+
+def test_the_recorder_on_a_full_disk_says_so_in_one_line_and_leaves_a_readable_bag(tmp_path, ros_domain):
+    why = _unshare_ok()
+    if why:
+        print(f'skipped: {why}')
+        pytest.skip(why)
+    mnt = tmp_path / 'small'
+    mnt.mkdir()
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    script = (f'mount -t tmpfs -o size=400k tmpfs {mnt} && '
+              f'{sys.executable} -m smartbeam_ros.cli run --controller pd --disturbance sine --duration 20 '
+              f'--out {mnt}/bag --json --domain-id {ros_domain} > {tmp_path}/out.json 2> {tmp_path}/err.txt; '
+              f'echo $? > {tmp_path}/rc; {sys.executable} -c "import sys; from smartbeam_ros.bag import BagReader; '
+              f'r = BagReader(sys.argv[1]); print(sum(r.message_counts.values()), r.truncated)" {mnt}/bag '
+              f'> {tmp_path}/read.txt 2>&1')
+    try:
+        subprocess.run(['unshare', '-m', 'sh', '-c', script], env=env, timeout=300)
+    finally:
+        _kill_all(ros_domain)
+    assert int((tmp_path / 'rc').read_text()) == 1
+    err = (tmp_path / 'err.txt').read_text()
+    assert 'No space left on device' in err and 'Traceback' not in err
+    n, truncated = (tmp_path / 'read.txt').read_text().split()
+    assert int(n) > 100 and truncated == 'True'
