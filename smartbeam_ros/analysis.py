@@ -83,6 +83,7 @@ class Analysis:
     runs: list[Run] = field(default_factory=list)
     problems: list[Problem] = field(default_factory=list)
     outputs: list[str] = field(default_factory=list)
+    write_error: str | None = None   # writing the outputs failed (one line)
 
     @property
     def fatal(self) -> bool:
@@ -91,7 +92,9 @@ class Analysis:
 
     @property
     def exit_code(self) -> int:
-        return 2 if self.fatal else 0
+        """1 when the outputs could not be written (a failure during the run), 2 for an
+        unusable bag or option (bad input), else 0."""
+        return 1 if self.write_error else 2 if self.fatal else 0
 
     def to_dict(self) -> dict:
         return {'runs': [r.to_dict() for r in self.runs],
@@ -216,10 +219,22 @@ def _model_params(cfg: dict) -> dict | None:
     return {k: v for k, v in plant.items() if k in MODEL_PARAMS} or None
 
 
-def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None) -> None:
-    """metrics.md, metrics.json and PNG figures into ``out_dir`` (created)."""
+def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
+                  final_dir: str | None = None) -> None:
+    """metrics.md, metrics.json and PNG figures into ``out_dir`` (created).
+
+    ``final_dir``: where ``out_dir`` will be once its output is put in place
+    (outputs.OutputDir builds a replacement under a staging directory); the
+    paths in ``result.outputs``, metrics.json and the messages name it.
+    """
     from . import plots
     from .metrics import DEFINITIONS
+    from .outputs import relocate
+
+    final = final_dir or out_dir
+
+    def shown(path: str) -> str:
+        return relocate(path, out_dir, final)
 
     os.makedirs(out_dir, exist_ok=True)
     runs = result.runs
@@ -230,14 +245,14 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None) ->
         series = [{'t': r.t, 'q': r.q, 'v_a': r.v_a, 'controller': r.controller, 'bag': r.bag,
                    'truncated': r.truncated} for r in members]
         unit = _q_unit(members[0].config)
-        result.outputs.append(plots.modal_displacement_figure(
-            series, os.path.join(out_dir, f'modal_displacement_{_safe(dist)}.png'), dist, unit))
-        result.outputs.append(plots.actuator_voltage_figure(
-            series, os.path.join(out_dir, f'actuator_voltage_{_safe(dist)}.png'), dist))
+        result.outputs.append(shown(plots.modal_displacement_figure(
+            series, os.path.join(out_dir, f'modal_displacement_{_safe(dist)}.png'), dist, unit)))
+        result.outputs.append(shown(plots.actuator_voltage_figure(
+            series, os.path.join(out_dir, f'actuator_voltage_{_safe(dist)}.png'), dist)))
 
     with_plant = [r for r in runs if _model_params(r.config)]
     if runs and not with_plant:
-        result.problems.append(Problem(out_dir, f'{out_dir}: no plant parameters in any bag; '
+        result.problems.append(Problem(final, f'{final}: no plant parameters in any bag; '
                                                 'frequency response and mode shapes not drawn', False))
     if with_plant:
         from .model import BeamModel
@@ -245,7 +260,7 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None) ->
         first = with_plant[0]
         params = _model_params(first.config)
         if any(_model_params(r.config) != params for r in with_plant[1:]):
-            result.problems.append(Problem(out_dir, f'{out_dir}: the bags hold different plants; '
+            result.problems.append(Problem(final, f'{final}: the bags hold different plants; '
                                                     f'model figures use the plant of {first.bag}', False))
         try:
             model = BeamModel(params, source=f'{first.bag} plant')
@@ -255,13 +270,13 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None) ->
                                                       f'invalid ({exc}); model figures not drawn', False))
         x = None if model is None else (0.3 * model.length if frf_x is None else float(frf_x))
         if model is not None and not 0.0 <= x <= model.length:
-            result.problems.append(Problem(out_dir, f'frequency-response position x = {x:g} m is '
+            result.problems.append(Problem(final, f'frequency-response position x = {x:g} m is '
                                                     f'invalid; allowed: 0 .. {model.length:g} m', True))
         elif model is not None:
-            result.outputs.append(plots.frequency_response_figure(
-                model, x, os.path.join(out_dir, 'frequency_response.png')))
-            result.outputs.append(plots.mode_shapes_figure(
-                model, os.path.join(out_dir, 'mode_shapes.png')))
+            result.outputs.append(shown(plots.frequency_response_figure(
+                model, x, os.path.join(out_dir, 'frequency_response.png'))))
+            result.outputs.append(shown(plots.mode_shapes_figure(
+                model, os.path.join(out_dir, 'mode_shapes.png'))))
 
     md_path = os.path.join(out_dir, 'metrics.md')
     with open(md_path, 'w', encoding='utf-8') as f:
@@ -273,9 +288,12 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None) ->
         if any(r.truncated for r in runs):
             f.write('\nTruncated bags (writer killed) are analysed up to their last complete chunk.\n')
     json_path = os.path.join(out_dir, 'metrics.json')
-    result.outputs += [md_path, json_path]
+    result.outputs += [shown(md_path), shown(json_path)]
+    doc = result.to_dict()
+    for entry in doc['runs'] + doc['problems']:
+        entry['bag'] = shown(entry['bag'])   # a study's own bags
     with open(json_path, 'w', encoding='utf-8') as f:
-        f.write(json.dumps(result.to_dict(), indent=2, allow_nan=False) + '\n')
+        f.write(json.dumps(doc, indent=2, allow_nan=False) + '\n')
 
 
 def _q_unit(cfg: dict) -> str:

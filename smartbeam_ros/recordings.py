@@ -137,10 +137,11 @@ def load_run(path: str, problems: list[Problem]):
 
 
 def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
-                 frf_x: float | None = None) -> Analysis:
+                 frf_x: float | None = None, final_dir: str | None = None) -> Analysis:
     """Analyse every bag; with ``out_dir`` write metrics.md, metrics.json and the figures.
 
     ``frf_x`` is the position (m) of the frequency response, default 0.3 L.
+    ``final_dir``: where ``out_dir`` will be put (analysis.write_outputs).
     Never raises for bad bags: they become Problems (see Analysis.fatal).
     """
     result = Analysis()
@@ -154,12 +155,14 @@ def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
             result.problems.append(Problem(path, f'{path}: cannot be analysed '
                                                  f'({exc.__class__.__name__}: {one_line(exc)})', True))
     if out_dir is not None:
+        final = final_dir or out_dir
         try:
-            write_outputs(result, out_dir, frf_x)
+            write_outputs(result, out_dir, frf_x, final_dir)
         except OSError as exc:
-            result.problems.append(Problem(out_dir, f'{out_dir}: cannot write the analysis '
-                                                    f'({exc.strerror or exc})', True))
+            result.write_error = f'{final}: cannot write the analysis ({exc.strerror or exc})'
+            result.problems.append(Problem(final, result.write_error, True))
         except Exception as exc:  # noqa: BLE001 - the table on stdout is still worth having
-            result.problems.append(Problem(out_dir, f'{out_dir}: cannot write the analysis '
-                                                    f'({exc.__class__.__name__}: {one_line(exc)})', True))
+            result.write_error = (f'{final}: cannot write the analysis '
+                                  f'({exc.__class__.__name__}: {one_line(exc)})')
+            result.problems.append(Problem(final, result.write_error, True))
     return result

@@ -68,7 +68,9 @@ def bag(tmp_path_factory):
 
 def test_layout_on_disk_is_rosbag2s(bag):
     path, _ = bag
-    assert sorted(os.listdir(path)) == ['metadata.yaml', 'run1_0.mcap']
+    # rosbag2's two files, plus the project's output marker (rosbag2 and its readers ignore it)
+    assert sorted(os.listdir(path)) == ['.smartbeam-output', 'metadata.yaml', 'run1_0.mcap']
+    assert 'kind: bag\n' in (path / '.smartbeam-output').read_text()
 
 
 def test_rosbags_reader_decodes_what_was_written(bag):
@@ -237,12 +239,33 @@ def test_writer_refuses_existing_bag(tmp_path, bag):
     other = tmp_path / 'other'
     other.mkdir()
     (other / 'notes.txt').write_text('x')
-    with pytest.raises(BagError, match='other than a bag'):
+    with pytest.raises(BagError, match='not marked as a smartbeam output'):
         BagWriter(str(other), overwrite=True)
+    assert os.listdir(other) == ['notes.txt']
     again = tmp_path / 'again'
     _write_bag(again, n=5)
     _write_bag(again, n=3, overwrite=True)
     assert BagReader(str(again)).message_counts['/raw'] == 3
+
+
+def test_writer_overwrite_replaces_the_old_bag_only_when_closed(tmp_path):
+    path = tmp_path / 'again'
+    _write_bag(path, n=5)
+    old = {n: (path / n).read_bytes() for n in os.listdir(path)}
+    w = BagWriter(str(path), metadata=CONFIG, overwrite=True)
+    w.add_topic('/raw', FLOAT_ARRAY)
+    w.write('/raw', b'\x00\x01\x00\x00' + b'\x00' * 28, 1, 1)
+    # Built beside the old bag, under the same basename; the old one is untouched meanwhile.
+    assert os.path.basename(w.work) == 'again' and w.work != str(path)
+    assert os.path.dirname(os.path.dirname(w.work)) == str(tmp_path)
+    assert {n: (path / n).read_bytes() for n in os.listdir(path)} == old
+    w.abort()
+    assert {n: (path / n).read_bytes() for n in os.listdir(path)} == old
+    assert BagReader(w.work).truncated   # the partial bag is kept, readable
+    _write_bag(path, n=3, overwrite=True)
+    assert BagReader(str(path)).message_counts['/raw'] == 3
+    assert [e for e in os.listdir(tmp_path) if e.startswith('.smartbeam-staging')] == \
+        [os.path.basename(os.path.dirname(w.work))]
 
 
 def _one_line_error(path):

@@ -117,6 +117,56 @@ def test_smartbeam_run_ctrl_c_stops_every_process(tmp_path, ros_domain):
             os.kill(pid, signal.SIGKILL)
 
 
+def _tree(path):
+    return {name: open(os.path.join(path, name), 'rb').read() for name in sorted(os.listdir(path))}
+
+
+def test_smartbeam_run_overwrite_replaces_only_when_the_run_is_complete(tmp_path, ros_domain):
+    out = tmp_path / 'bag'
+    p = subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli', 'simulate', '--controller', 'off',
+                        '--disturbance', 'sine', '--duration', '0.2', '--out', str(out)],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    # A bag of the same kind is replaced by a complete graph run.
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '0.3',
+             '--out', str(out), '--overwrite', '--domain-id', str(ros_domain))
+    _, stderr = p.communicate(timeout=120)
+    assert p.returncode == 0, stderr
+    reader = BagReader(str(out))
+    assert reader.metadata['source'] == 'graph' and not reader.truncated
+    assert reader.arrays(topics.MODAL_STATE)[1].shape[0] == 300
+    assert [e for e in os.listdir(tmp_path) if e.startswith('.smartbeam-staging')] == []
+    before = _tree(out)
+    # A run that does not complete (Ctrl-C) leaves it byte-identical and says where its bag is.
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '120',
+             '--out', str(out), '--overwrite', '--domain-id', str(ros_domain))
+    try:
+        deadline = time.monotonic() + 60
+        while len(_node_pids(ros_domain)) < 4 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        staged = []
+        while not staged and time.monotonic() < deadline:
+            staged = [e for e in os.listdir(tmp_path) if e.startswith('.smartbeam-staging')]
+            time.sleep(0.2)
+        partial = tmp_path / staged[0] / 'bag'
+        while not (partial / 'bag_0.mcap').exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(2.0)
+        p.send_signal(signal.SIGINT)
+        _, stderr = p.communicate(timeout=60)
+        assert p.returncode != 0
+        assert _node_pids(ros_domain) == []
+    finally:
+        if p.poll() is None:
+            p.kill()
+        for pid in _node_pids(ros_domain):
+            os.kill(pid, signal.SIGKILL)
+    assert _tree(out) == before
+    assert f'the partial bag is kept in {partial}; {out} is unchanged' in stderr
+    assert 'Traceback' not in stderr
+    assert BagReader(str(partial)).arrays(topics.MODAL_STATE)[1].shape[0] > 0
+
+
 def _start_graph(cfg, tmp_path, domain, extra):
     params = str(tmp_path / 'params.yaml')
     cfg.write_node_params(params, extra)

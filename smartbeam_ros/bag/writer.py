@@ -7,7 +7,8 @@ import time
 from typing import Any, Mapping
 
 from .. import __version__
-from ..outputs import atomic_write
+from ..outputs import OutputDir, atomic_write
+from ..params import ConfigError
 from .errors import BagError
 from .format import (CONFIG_KEY, CONFIG_RECORD, CUSTOM_DATA_KEY, DEFAULT_CHUNK_DURATION,
                      DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL, PROFILE, SCHEMA_ENCODING,
@@ -21,7 +22,10 @@ class BagWriter:
     """Write one rosbag2-compatible MCAP bag directory (see the module docstring).
 
     ``path`` is the bag directory; it must not exist or be empty, unless
-    ``overwrite`` (then only an existing bag's own files are replaced).
+    ``overwrite``: then an existing bag this project wrote (its marker file,
+    outputs.OutputDir) is replaced when this one closes; until then the new
+    bag is written beside it, in ``self.work``. The directory gets the
+    project's marker file (kind bag) next to the rosbag2 files.
     ``metadata`` is the run configuration (JSON-able dict), stored in the bag.
     Chunks close at ``chunk_size`` bytes, ``chunk_duration`` s of log time or
     ``flush_interval`` s of wall time, whichever comes first; ``fsync`` also
@@ -44,13 +48,13 @@ class BagWriter:
                 raise BagError(f'{path}: {name} = {value!r} is invalid; allowed: seconds > 0')
         self.path = os.path.abspath(path)
         self.name = os.path.basename(self.path.rstrip(os.sep))
-        self._prepare_dir(overwrite)
-        self.mcap_path = os.path.join(self.path, f'{self.name}_0.mcap')
         self.metadata = dict(metadata or {})
         try:
             config_json = json.dumps(self.metadata, sort_keys=True, allow_nan=False)
         except (TypeError, ValueError) as exc:
             raise BagError(f'{self.path}: run configuration is not JSON-serialisable ({exc})') from None
+        self._prepare_dir(overwrite)  # after every check of the arguments: nothing created for bad ones
+        self.mcap_path = os.path.join(self.work, f'{self.name}_0.mcap')
         self.custom_data = {CUSTOM_DATA_KEY: config_json} if self.metadata else {}
         self.custom_data.update({str(k): str(v) for k, v in (custom_data or {}).items()})
         self.ros_distro = ros_distro or os.environ.get('ROS_DISTRO') or 'kilted'
@@ -62,17 +66,26 @@ class BagWriter:
         try:
             self._file = open(self.mcap_path, 'xb')
         except OSError as exc:
+            self._output.abandon()
             raise BagError(f'{self.mcap_path}: cannot create ({exc.strerror})') from None
         # The mcap writer's own size trigger would close a chunk into Python's
         # file buffer only, where a SIGKILL loses it; so it is disabled and
         # chunks are closed here with Writer.flush(), which also hands them to the OS.
         self._writer = Writer(self._file, chunk_size=1 << 62, compression=CompressionType.NONE,
                               enable_crcs=True)
-        self._writer.start(profile=PROFILE,
-                           library=f'smartbeam_ros {__version__} (mcap-python {_mcap_version()})')
-        if self.metadata:
-            self._writer.add_metadata(CONFIG_RECORD, {CONFIG_KEY: config_json})
-        self._file.flush()  # header and run config survive even a crash before the first chunk
+        try:
+            self._writer.start(profile=PROFILE,
+                               library=f'smartbeam_ros {__version__} (mcap-python {_mcap_version()})')
+            if self.metadata:
+                self._writer.add_metadata(CONFIG_RECORD, {CONFIG_KEY: config_json})
+            self._file.flush()  # header and run config survive even a crash before the first chunk
+        except BaseException:
+            try:
+                self._file.close()
+            except OSError:
+                pass  # the first error is the one to report
+            self._output.abandon()
+            raise
 
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, dict] = {}   # name -> {type, channel, qos, hash, count, seq}
@@ -89,25 +102,13 @@ class BagWriter:
 
     # -------------------------------------------------------------- set-up
     def _prepare_dir(self, overwrite: bool) -> None:
-        p = self.path
-        if os.path.lexists(p) and not os.path.isdir(p):
-            raise BagError(f'{p}: exists and is not a directory')
-        if os.path.isdir(p):
-            entries = os.listdir(p)
-            if entries:
-                ours = [e for e in entries if e == 'metadata.yaml' or e.endswith('.mcap')]
-                if not overwrite:
-                    raise BagError(f'{p}: already exists and is not empty; allowed: a new '
-                                   'directory, or overwrite')
-                if len(ours) != len(entries):
-                    raise BagError(f'{p}: exists and holds files other than a bag; not overwriting')
-                for e in ours:
-                    os.remove(os.path.join(p, e))
-        else:
-            try:
-                os.makedirs(p)
-            except OSError as exc:
-                raise BagError(f'{p}: cannot create bag directory ({exc.strerror})') from None
+        # The project's one output policy; the bag is built in self.work.
+        self._output = OutputDir(self.path, 'bag', overwrite, option='overwrite')
+        try:
+            self._output.open()
+        except ConfigError as exc:
+            raise BagError(str(exc)) from None
+        self.work = self._output.work
 
     def add_topic(self, name: str, type_name: str, qos=None) -> None:
         """Register a topic: its schema (once per type) and channel. ``qos`` is the offer:
@@ -219,29 +220,54 @@ class BagWriter:
         }
 
     def close(self) -> None:
-        """Finish the MCAP (summary, indexes) and write metadata.yaml. Idempotent."""
+        """Finish the MCAP (summary, indexes) and write metadata.yaml, then put the bag in
+        place (replacing an old one with ``overwrite``). Idempotent. When finishing fails
+        (a full disk), the bag is aborted: it stays readable as truncated."""
         if self.closed:
             return
         info = self.bag_metadata()
-        self._writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(info)})
-        if self._pending:
-            self.chunk_count += 1  # finish() closes the open chunk
-        self._writer.finish()
-        self._file.close()
+        try:
+            self._writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(info)})
+            if self._pending:
+                self.chunk_count += 1  # finish() closes the open chunk
+            self._writer.finish()
+            self._file.close()
+        except BaseException:
+            self._abort_quietly()
+            raise
         self.closed = True
-        # metadata.yaml appears complete or not at all
-        atomic_write(os.path.join(self.path, 'metadata.yaml'),
-                     dump_yaml({'rosbag2_bagfile_information': info}), fsync=self.fsync)
+        try:
+            # metadata.yaml appears complete or not at all
+            atomic_write(os.path.join(self.work, 'metadata.yaml'),
+                         dump_yaml({'rosbag2_bagfile_information': info}), fsync=self.fsync)
+        except BaseException:
+            self._output.abandon()
+            raise
+        self._output.commit()
+        self.work = self.path
+        self.mcap_path = os.path.join(self.path, os.path.basename(self.mcap_path))
 
     def abort(self) -> None:
-        """Stop without summary or metadata.yaml: what is written reads as truncated."""
+        """Stop without summary or metadata.yaml: what is written reads as truncated.
+        The partial bag stays in ``self.work`` (an old bag it was to replace is untouched)."""
         if self.closed:
             return
         try:
             self._writer.flush()
         finally:
-            self._file.close()
-            self.closed = True
+            try:
+                self._file.close()
+            finally:
+                self.closed = True
+                self._output.abandon()
+
+    def _abort_quietly(self) -> None:
+        # Aborting after a failed write (a full disk) fails the same way; the
+        # first error is the one to report, and the complete chunks are on disk.
+        try:
+            self.abort()
+        except OSError:
+            pass
 
     def _check_open(self) -> None:
         if self.closed:
@@ -254,7 +280,7 @@ class BagWriter:
         if exc_type is None:
             self.close()
         else:
-            self.abort()
+            self._abort_quietly()
         return False
 
 

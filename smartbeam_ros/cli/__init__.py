@@ -2,8 +2,10 @@
 
 Each subcommand lives in its own module of this package with
 ``register(subparsers)``; this file only dispatches and turns expected failures
-into one-line errors with
-exit code 2 (argparse errors included), never a traceback.
+into one-line errors, never a traceback: bad input exit code 2 (argparse
+errors included), an output that could not be written during the run
+(outputs.OutputError, or as a last resort any OSError a command let escape:
+the path and the OS reason) exit code 1.
 """
 from __future__ import annotations
 
@@ -11,6 +13,7 @@ import argparse
 import importlib
 import sys
 
+from ..outputs import OutputError, os_error_line
 from ..params import ConfigError
 
 # One module per command, each with register(subparsers), in help order.
@@ -44,6 +47,13 @@ def main(argv=None) -> int:
     except ConfigError as exc:
         print(f'smartbeam {args.command}: error: {exc}', file=sys.stderr)
         return 2
+    except OutputError as exc:
+        print(f'smartbeam {args.command}: error: {exc}', file=sys.stderr)
+        return 1
+    except OSError as exc:
+        # Last resort: the commands name their outputs themselves.
+        print(f'smartbeam {args.command}: error: {os_error_line(exc)}', file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f'smartbeam {args.command}: interrupted', file=sys.stderr)
         return 130

@@ -1,6 +1,7 @@
 """`smartbeam run`: one experiment through the ROS 2 graph (four node processes), recorded."""
 from __future__ import annotations
 
+import os
 import sys
 
 from ..formatting import dump_json, progress_printer
@@ -16,7 +17,8 @@ def register(subparsers):
                     'Discovery stays on localhost unless ROS_AUTOMATIC_DISCOVERY_RANGE is set.')
     add_run_arguments(p, with_mode=True)
     p.add_argument('--out', metavar='DIR', required=True, help='bag directory to create')
-    p.add_argument('--overwrite', action='store_true', help='replace an existing --out directory')
+    p.add_argument('--overwrite', action='store_true',
+                   help='replace an existing --out bag written by smartbeam (nothing else)')
     p.add_argument('--domain-id', type=int, default=None, metavar='N',
                    help='ROS_DOMAIN_ID for the graph (default: the environment\'s)')
     p.add_argument('--json', action='store_true', help='print one JSON object')
@@ -28,21 +30,31 @@ def register(subparsers):
 
 def run(args) -> int:
     from ..experiment import run_through_graph
-    from ..outputs import prepare_output
+    from ..outputs import OutputDir
     cfg = config_from_args(args)
     check_stable(cfg, args.allow_unstable, 'run')
-    out = prepare_output(args.out, args.overwrite)
     show = None if args.json else progress_printer(f'{cfg.controller}/{cfg.disturbance}', sys.stderr)
-    result = run_through_graph(cfg, out, args.domain_id, show, args.keep_logs)
+    # Refused before any node starts; the recorder creates the bag in out.work,
+    # which is put in place only when the run is complete.
+    with OutputDir(args.out, 'bag', args.overwrite, create=False) as out:
+        result = run_through_graph(cfg, out.work, args.domain_id, show, args.keep_logs)
+        if result.ok:
+            out.commit()
+        else:
+            out.abandon()
     report = result.to_dict()
+    report['bag'] = out.path if result.ok else (out.work if os.path.isdir(out.work) else None)
     if args.json:
         print(dump_json(report))
     else:
         if result.metrics:
             print_metrics(report, sys.stdout)
-        print(f'bag: {out}')
-    for warning in result.warnings:
+        if report['bag']:
+            print(f'bag: {report["bag"]}')
+    for warning in result.warnings + out.warnings:
         print(f'smartbeam run: warning: {warning}', file=sys.stderr)
     for err in result.errors:
         print(f'smartbeam run: error: {err}', file=sys.stderr)
+    if not result.ok and out.note:
+        print(f'smartbeam run: error: run incomplete; {out.note}', file=sys.stderr)
     return 0 if result.ok else 1

@@ -16,26 +16,34 @@ def register(subparsers):
     add_run_arguments(p)
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--out', metavar='DIR', help='record the run as a bag directory')
-    p.add_argument('--overwrite', action='store_true', help='replace an existing --out directory')
+    p.add_argument('--overwrite', action='store_true',
+                   help='replace an existing --out bag written by smartbeam (nothing else)')
     p.set_defaults(handler=run)
     return p
 
 
 def run(args) -> int:
     from ..experiment import run_in_process
-    from ..outputs import prepare_output
+    from ..outputs import OutputDir
     cfg = config_from_args(args)
     check_stable(cfg, args.allow_unstable, 'simulate')
-    out = prepare_output(args.out, args.overwrite) if args.out else None
-    result = run_in_process(cfg, out, source='simulate')
+    if args.out:
+        # The bag is built where `out` says and put in place only when complete.
+        with OutputDir(args.out, 'bag', args.overwrite, create=False) as out:
+            result = run_in_process(cfg, out.work, source='simulate')
+            out.commit()
+        for warning in out.warnings:
+            print(f'smartbeam simulate: warning: {warning}', file=sys.stderr)
+    else:
+        result = run_in_process(cfg, None, source='simulate')
     report = {'controller': cfg.controller, 'disturbance': cfg.disturbance,
               'sample_rate': cfg.sample_rate, 'duration': cfg.duration, 'metrics': result.metrics}
-    if out:
-        report['bag'] = out
+    if args.out:
+        report['bag'] = out.path
     if args.json:
         print(dump_json(report))
     else:
         print_metrics(report, sys.stdout)
-        if out:
-            print(f'bag: {out}')
+        if args.out:
+            print(f'bag: {out.path}')
     return 0

@@ -22,7 +22,8 @@ def register(subparsers):
     p.add_argument('--out', default=DEFAULT_OUT, metavar='DIR',
                    help=f'output directory to create (default {DEFAULT_OUT})')
     p.add_argument('--overwrite', action='store_true',
-                   help='replace an existing output directory written by an earlier study')
+                   help='replace an existing output directory written by an earlier study (nothing '
+                        'else); the new study replaces it only when complete')
     p.add_argument('--domain-id', type=int, default=None, metavar='N',
                    help='ROS_DOMAIN_ID for the graph (default: the environment\'s)')
     p.add_argument('--in-process', action='store_true',
@@ -40,10 +41,13 @@ def run(args) -> int:
     study = load_study(args.study)
     summary = run_study(study, args.out, overwrite=args.overwrite, domain_id=args.domain_id,
                         in_process=args.in_process)
+    for warning in summary.get('warnings', ()):
+        print(f'{PROG}: warning: {warning}', file=sys.stderr)
     if not summary['ok']:
         for err in summary['errors']:
             print(f'{PROG}: error: {err}', file=sys.stderr)
-        print(f'{PROG}: error: study incomplete, no report written (see {summary["out"]}/FAILED)',
+        kept = f'; {summary["note"]}' if summary.get('note') else ''
+        print(f'{PROG}: error: study incomplete, no report written (see {summary["out"]}/FAILED){kept}',
               file=sys.stderr)
         return 1
     return 0

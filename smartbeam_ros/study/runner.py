@@ -10,8 +10,10 @@ metrics.json and the figures into OUT, and the study writes
 temporary file and a rename. **The study is complete if and only if
 report.md exists**: a failing run stops the study, leaves no report.md (and
 no study.json) and writes ``OUT/FAILED`` naming the run and the node errors.
-``OUT/.smartbeam-study`` marks the directory as a study output; ``--overwrite``
-replaces only such a directory (or an empty one), never another directory.
+OUT follows the project's output policy (``outputs.OutputDir``, kind study):
+``--overwrite`` replaces only a study output (or uses an empty directory),
+and the new study is built beside the old one and swapped in only when
+report.md is written; a failed study leaves the old one untouched.
 """
 from __future__ import annotations
 
@@ -21,16 +23,10 @@ import sys
 import time
 
 from ..formatting import dump_json, progress_printer
-from ..outputs import atomic_write, prepare_marked_output
+from ..outputs import OutputDir, atomic_write, os_error_line
 from ..params import ConfigError
 from . import findings, report, verdicts
 from .spec import FAILED, REPORT, STUDY_JSON, Study, build_configs
-
-
-def prepare_study_output(out: str, overwrite: bool) -> str:
-    """Create OUT (refusing an existing one without --overwrite, and any non-study one)."""
-    return prepare_marked_output(out, overwrite, what='smartbeam study',
-                                 note='smartbeam study output; complete when report.md exists\n')
 
 
 def _run_in_process(cfg, bag: str):
@@ -48,11 +44,25 @@ def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | 
     """Run every run, analyse, write study.json and report.md. Returns the summary dict.
 
     Raises ConfigError for bad input (before anything is written). A failing
-    run stops the study: the returned dict has ``ok`` False and ``errors``.
+    run stops the study: the returned dict has ``ok`` False, ``errors``, ``out``
+    (where the partial study and its FAILED are) and ``note`` (what was kept).
     """
-    stream = stream or sys.stderr
     cfgs = build_configs(study)
-    out = prepare_study_output(out, overwrite)
+    with OutputDir(out, 'study', overwrite) as od:
+        summary = _run(study, cfgs, od.work, od.path, domain_id, in_process, stream or sys.stderr)
+        if summary['ok']:
+            od.commit()
+        else:
+            summary['note'] = od.abandon()
+    if summary['ok']:
+        print(f'report: {os.path.join(od.path, REPORT)} ({summary["wall_time_s"]:.0f} s in total)',
+              file=out_stream or sys.stdout, flush=True)
+    summary['warnings'] = od.warnings
+    return summary
+
+
+def _run(study: Study, cfgs, work: str, out: str, domain_id, in_process: bool, stream) -> dict:
+    """The study written into ``work``, described as it will be at ``out``."""
     n = len(study.runs)
     how = 'in-process simulation' if in_process else f'ROS 2 graph ({cfgs[0].mode})'
     print(f'study {study.name}: {n} runs, {how}, output {out}', file=stream, flush=True)
@@ -60,7 +70,7 @@ def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | 
     t_start = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
     records = []
     for i, (spec, cfg) in enumerate(zip(study.runs, cfgs), 1):
-        bag = os.path.join(out, spec.name)
+        bag = os.path.join(work, spec.name)
         label = f'[{i}/{n}] {spec.name}'
         print(f'{label}: controller {cfg.controller}, disturbance {cfg.disturbance}, '
               f'{cfg.duration:g} s at {cfg.sample_rate:g} Hz ({cfg.n_steps} steps)', file=stream, flush=True)
@@ -70,11 +80,13 @@ def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | 
             else:
                 result = _run_through_graph(cfg, bag, domain_id, progress_printer(label, stream))
         except ConfigError as exc:
-            return _fail(out, study, i, spec, [str(exc)])
+            return _fail(work, study, i, spec, [str(exc)])
+        except OSError as exc:  # a full disk, say: the path and the reason
+            return _fail(work, study, i, spec, [os_error_line(exc, bag)])
         except Exception as exc:  # noqa: BLE001 - report which run failed, never half a study
-            return _fail(out, study, i, spec, [f'{exc.__class__.__name__}: {exc}'.splitlines()[0]])
+            return _fail(work, study, i, spec, [f'{exc.__class__.__name__}: {exc}'.splitlines()[0]])
         if not result.ok or not result.metrics:
-            return _fail(out, study, i, spec,
+            return _fail(work, study, i, spec,
                          result.errors or ['no metrics (the bag could not be analysed)'])
         for warning in result.warnings:
             print(f'{label}: warning: {warning}', file=stream, flush=True)
@@ -84,17 +96,18 @@ def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | 
 
     print(f'analysis: metrics table and figures into {out}', file=stream, flush=True)
     from ..recordings import analyze_bags
-    analysis = analyze_bags([r['bag'] for r in records], out_dir=out)
+    # Written into work; the paths it records name the files at out.
+    analysis = analyze_bags([r['bag'] for r in records], out_dir=work, final_dir=out)
     fatal = [p.message for p in analysis.problems if p.fatal]
     if fatal or len(analysis.runs) != len(records):
-        return _fail(out, study, None, None, fatal or ['analysis lost a run'])
+        return _fail(work, study, None, None, fatal or ['analysis lost a run'])
     by_bag = {os.path.abspath(r.bag): r for r in analysis.runs}
     rows = []
     for rec in records:
         arun = by_bag.get(os.path.abspath(rec['bag']))
         if arun is None:
-            return _fail(out, study, None, None, [f'analysis has no result for {rec["bag"]}'])
-        rows.append(findings.run_row(rec, arun, out))
+            return _fail(work, study, None, None, [f'analysis has no result for {rec["bag"]}'])
+        rows.append(findings.run_row(rec, arun, work))
     summary = {
         'study': study.to_dict(),
         'execution': 'in_process' if in_process else 'graph',
@@ -108,31 +121,29 @@ def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | 
         'spillover': findings.spillover(rows),
         'figures': [os.path.relpath(p, out) for p in analysis.outputs if p.endswith('.png')],
         'analysis_outputs': [os.path.relpath(p, out) for p in analysis.outputs],
-        'analysis_warnings': [p.message for p in analysis.problems if not p.fatal],
+        'analysis_warnings': [p.message.replace(work, out) for p in analysis.problems if not p.fatal],
         'ok': True,
         'errors': [],
     }
     report.explain(summary, rows)
     summary['wall_time_s'] = time.monotonic() - started
     text = report.render_report(summary, rows)
-    atomic_write(os.path.join(out, STUDY_JSON), dump_json(summary) + '\n')
-    atomic_write(os.path.join(out, REPORT), text)
-    print(f'report: {os.path.join(out, REPORT)} ({summary["wall_time_s"]:.0f} s in total)',
-          file=out_stream or sys.stdout, flush=True)
+    atomic_write(os.path.join(work, STUDY_JSON), dump_json(summary) + '\n')
+    atomic_write(os.path.join(work, REPORT), text)
     return summary
 
 
-def _fail(out, study, i, spec, errors) -> dict:
+def _fail(work, study, i, spec, errors) -> dict:
     where = f'run {i}/{len(study.runs)} {spec.name}' if spec is not None else 'analysis'
     lines = [f'study {study.name}: {where} failed'] + [f'  {e}' for e in errors]
     try:
-        atomic_write(os.path.join(out, FAILED), '\n'.join(lines) + '\n')
+        atomic_write(os.path.join(work, FAILED), '\n'.join(lines) + '\n')
     except OSError:
         pass
     for name in (REPORT, STUDY_JSON):
         try:
-            os.remove(os.path.join(out, name))
+            os.remove(os.path.join(work, name))
         except OSError:
             pass
     return {'ok': False, 'failed': where, 'errors': [f'{where} failed: {e}' for e in errors],
-            'out': out}
+            'out': work}

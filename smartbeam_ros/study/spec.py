@@ -36,7 +36,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 from ..locations import config_dir, preset_names
-from ..outputs import MARKER
+from ..outputs import MARKER_NAMES
 from ..params import ConfigError, read_yaml
 from ..runconfig import CONTROLLER_PRESET_PREFIX, DISTURBANCE_PRESET_PREFIX
 
@@ -191,7 +191,7 @@ def load_study(name_or_path: str) -> Study:
             raise ConfigError(f'{rw}: disturbance preset {d!r} is unknown; allowed: one of '
                               + ', '.join(disturbances))
         run_name = str(r.get('name') or f'{c}_{d}')
-        if not _NAME_RE.match(run_name) or run_name in (REPORT, STUDY_JSON, FAILED, MARKER):
+        if not _NAME_RE.match(run_name) or run_name in (REPORT, STUDY_JSON, FAILED, *MARKER_NAMES):
             raise ConfigError(f'{rw}: name {run_name!r} is invalid; allowed: letters, digits, _ . -')
         if run_name in seen:
             raise ConfigError(f'{rw}: name {run_name!r} is used twice; allowed: a unique name per run '
