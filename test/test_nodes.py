@@ -7,7 +7,6 @@ stopped in a finally block.
 import math
 import os
 import subprocess
-import time
 
 import pytest
 

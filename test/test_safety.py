@@ -7,7 +7,6 @@ hand computation, the recorded bag read back.
 """
 import copy
 import json
-import math
 import os
 import subprocess
 import sys
@@ -16,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import LOCKSTEP, Proc, spin_until, start_graph, tag_of, tagged, wait_node, wait_progress
+from ros_helpers import LOCKSTEP, Proc, spin_until, start_graph, wait_node, wait_progress
 
 from smartbeam_ros import topics
 from smartbeam_ros.bag import BagReader

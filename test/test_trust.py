@@ -5,7 +5,6 @@ checks the run's own account against something independent: the in-process oracl
 bag read back by rosbags, the test's own clock and bookkeeping, the process table.
 """
 import json
-import math
 import os
 import signal
 import subprocess
