@@ -166,8 +166,9 @@ def node_parameters(cfg: RunConfig, out_dir: str, run_id: str, allow_unstable: b
     lockstep = cfg.mode == 'lockstep'
     run_config = cfg.to_dict('graph')
     run_config['run_id'] = run_id
-    # Real time must never block on a slow or dead subscriber: bounded queues (1 s).
-    qos_depth = 0 if lockstep else max(int(cfg.sample_rate), 10)
+    # Real time must never block on a slow or dead subscriber: bounded queues, 10 s deep so
+    # the recorder may fall behind for a while without losing a sample.
+    qos_depth = 0 if lockstep else max(int(10 * cfg.sample_rate), 100)
     # In real time the loop's two ends get SCHED_FIFO where the machine allows
     # it, so the recorder and the rest of the machine cannot delay a command.
     priority = 0 if lockstep else realtime_priority

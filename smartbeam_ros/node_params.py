@@ -119,7 +119,7 @@ DISTURBANCE_LOOP_PARAMS = spec_table([
 
 RECORDER_PARAMS = spec_table([
     ParamSpec('output', '', 'string',
-              'Bag directory to create (must not exist); empty: rosbag2_YYYY_MM_DD-HH_MM_SS in the '
+              'Bag directory to create (new or empty); empty: rosbag2_YYYY_MM_DD-HH_MM_SS in the '
               'working directory, as ros2 bag record names it'),
     ParamSpec('topics', list(RECORDED_TOPICS), 'string_array', 'Topics to record'),
     ParamSpec('chunk_size', 262144, 'int',

@@ -114,39 +114,44 @@ def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_doma
     qos = data_qos(1000)
     act = tester.create_publisher(Float64MultiArray, '/beam/actuator_voltage', qos)
     dist = tester.create_publisher(Float64MultiArray, '/beam/disturbance', qos)
-    late, sent = {}, {}
+    late, sent, sensor_at = {}, {}, {}
 
     def on_sensor(msg, info):
         k, run = tag_of(msg)
+        sensor_at[k] = info['source_timestamp']   # the plant's clock: when it published sample k
         if k in late or 300 <= k < 400:
             pass
         elif 600 <= k < 650:
             late[k] = run
         else:
             act.publish(tagged([0.0, 0.0], k, run))
-            sent[k] = (info['source_timestamp'], time.time_ns())
+            sent[k] = time.time_ns()
         for j in [j for j in late if j <= k - 5]:
             act.publish(tagged([0.0, 0.0], j, late.pop(j)))
         dist.publish(tagged([0.0], k + 1, run))
 
     tester.create_subscription(Float64MultiArray, '/beam/sensor_voltage', on_sensor, qos)
-    dist_boot = tester.create_timer(0.001, lambda: None)  # keeps the executor awake
     proc = Proc('plant_node', ['--ros-args', '--params-file', params], ros_domain, tmp_path)
     try:
         assert spin_until(tester, lambda: proc.popen.poll() is not None, 90.0)
     finally:
         proc.stop()
-        tester.destroy_timer(dist_boot)
     out = proc.text()
     assert proc.popen.returncode == 0, out[-800:]
     rt = json.loads(next(line for line in out.splitlines() if line.startswith('stats '))[6:])['realtime']
     assert rt['steps'] == 1000
-    # the designed misses, and at most 10 % of the samples more from scheduling
-    assert 150 <= rt['deadline_misses'] <= 150 + 100, rt
-    assert 45 <= rt['commands_late'] <= 50 + 5, rt
+    # An independent count from the tester's own timestamps: sample k is certainly missed when
+    # its command went out after the plant published sample k + 1 (or never went out), and
+    # possibly missed when it went out less than 2 ms before (delivery takes time).
+    certain = sum(1 for k in range(999) if k not in sent or sent[k] > sensor_at.get(k + 1, 0))
+    maybe = sum(1 for k in range(999) if k in sent and sensor_at.get(k + 1, 0) - 2_000_000 < sent[k]
+                <= sensor_at.get(k + 1, 0))
+    assert certain >= 150  # the gap and the late ones, as designed
+    assert certain <= rt['deadline_misses'] <= certain + maybe + 1, (rt, certain, maybe)
+    assert 45 <= rt['commands_late'] <= 50 + maybe + 5, rt
     assert rt['commands_received'] >= len(sent) - 100
     # latency: the plant's median against the tester's (publication to answer), same clock
-    mine = np.array([(answer - published) / 1e3 for published, answer in sent.values()])
+    mine = np.array([(sent[k] - sensor_at[k]) / 1e3 for k in sent])
     assert rt['latency_us_p50'] >= np.percentile(mine, 50) * 0.5
     assert rt['latency_us_p50'] <= np.percentile(mine, 50) + 5000
 

@@ -10,8 +10,10 @@ ends.
 
 trigger = clock (lockstep): one value per /clock tick of the plant, for the
 sample whose time the tick carries. trigger = timer (real time): h(t_k) is
-published one sample period ahead of sample k (the plant applies it at the
-tick that ends sample k). The force law itself is disturbance.Disturbance;
+published LEAD_S (20 ms) ahead of sample k on the plant's clock; the plant
+keeps the values by sample and applies h(k) at the tick that ends sample k,
+so a disturbance node that is scheduled late by less than that still acts on
+time. A parameter change then takes effect LEAD_S after it is accepted. The force law itself is disturbance.Disturbance;
 its parameters can be changed while running (validated, then used from the
 next value on).
 """
@@ -33,6 +35,7 @@ from .tagged import Drops, TaggedPublisher
 SUMMARY = 'Disturbance force h(t) (impulse, sine, none) for the beam, per /clock tick or on a timer.'
 
 _ENDED = ('done', 'failed', 'stopped')
+LEAD_S = 0.02
 
 
 def disturbance_specs():
@@ -153,13 +156,19 @@ class DisturbanceNode:
             if n is not None and k >= n:
                 spinner.spin_once(0.05)
                 continue
-            due = int(self.run['t0_wall_ns'] + (k - 1) * period)
+            due = int(self.run['t0_wall_ns'] + (k - self._lead(rate)) * period)
             wait = due - time.time_ns()
             if wait > 0:
                 spinner.spin_once(wait / 1e9)
                 continue
             self._publish(k)
             self._k_next = k + 1
+
+    @staticmethod
+    def _lead(rate: float) -> int:
+        """Real time: h(k) goes out this many samples ahead of sample k (20 ms: a
+        normally scheduled process on a loaded machine is late by less than that)."""
+        return max(1, int(round(LEAD_S * rate)))
 
     # ------------------------------------------------------------ parameters
     def _candidate(self, changes):

@@ -22,7 +22,7 @@ read-only file system) is one line; the chunks written before stay readable.
 from __future__ import annotations
 
 import json
-import os
+import re
 import sys
 import time
 
@@ -41,6 +41,7 @@ _LATCHED = (topics.PLANT_STATUS, topics.EMERGENCY_STOP)
 _DRAIN_TIMEOUT_S = 10.0   # after the plant's end, at most this long for the last messages
 _QUIET_S = 0.3            # real time: the streams are drained when quiet this long
 _PLANT_GONE_S = 2.0       # a plant without a final status, unseen this long, is gone
+_TAG_BYTES = re.compile(rb'k=(\d+) run=[0-9A-Za-z_-]*\x00')
 
 
 def recorder_specs():
@@ -52,7 +53,6 @@ class RecorderNode:
         from std_msgs.msg import String
         from ..bag import BagError, BagWriter
         from ..msgs import message_class
-        from ..topics import parse_sample_label
 
         self.specs = recorder_specs()
         self.node, p = make_node(RECORDER_NODE, argv, self.specs)
@@ -60,9 +60,6 @@ class RecorderNode:
         install_validator(node, self.specs)
         if not p['output']:
             p['output'] = time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
-        if os.path.lexists(p['output']):
-            raise ConfigError(f'{RECORDER_NODE}: parameter output = {p["output"]!r} is invalid '
-                              '(it exists); allowed: a bag directory path that does not exist yet')
         unknown = [t for t in p['topics'] if t not in topics.TOPIC_TYPES]
         if unknown:
             raise ConfigError(f'{RECORDER_NODE}: parameter topics = {p["topics"]!r} is invalid '
@@ -73,7 +70,6 @@ class RecorderNode:
         except ValueError:
             raise ConfigError(f'{RECORDER_NODE}: parameter run_config is not valid JSON') from None
         self._BagError = BagError
-        self._parse = parse_sample_label
         self.writer = BagWriter(p['output'], chunk_size=p['chunk_size'],
                                 chunk_duration=p['chunk_duration'], metadata=run_config)
         self.out = self.writer.path
@@ -134,9 +130,6 @@ class RecorderNode:
         writer, counts = self.writer, self.counts
         peers = self.peers.get(name)
         tags = self.tags.get(name)
-        from rclpy.serialization import deserialize_message
-        from std_msgs.msg import Float64MultiArray
-
         def on_message(data, info, released=False):
             if self.failed_write:
                 return
@@ -152,12 +145,10 @@ class RecorderNode:
                             self.drops.drop(f'{name} from {peers.refuse(gid)}', 'foreign')
                         return
             if tags is not None:
-                try:
-                    dims = deserialize_message(data, Float64MultiArray).layout.dim
-                    tag = self._parse(dims[-1].label) if dims else None
-                except Exception:  # noqa: BLE001 - recorded as it came, counted as untagged
-                    tag = None
-                tags.append(tag[0] if tag else -1)
+                # Only for the drain bookkeeping (analysis decodes every message fully): the
+                # tag label read straight from the CDR bytes, ten times cheaper than decoding.
+                m = _TAG_BYTES.search(data)
+                tags.append(int(m.group(1)) if m else -1)
             counts[name] += 1
             try:
                 writer.write(name, data, released or self._now_ns(), info['source_timestamp'])
