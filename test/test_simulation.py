@@ -158,10 +158,11 @@ def test_controller_uses_its_own_model_copy(beam):
     assert np.all(np.isfinite(other.q))
 
 
-def test_loop_is_fast_enough(beam):
+def test_a_long_run_completes_and_stays_bounded(beam):
+    # Speed is measured by `smartbeam bench`, not here: only that 4 s of PSMC+AAC complete.
     ctrl = ModalController(beam, {'controller_type': 'psmc_aac'}, 1e-3)
     r = simulate(beam, ctrl, Disturbance(PRESETS['sine']), RATE, 4.0)
-    assert r.n_samples / r.wall_time_s > 5000  # ~35k steps/s measured; generous for loaded machines
+    assert r.n_samples == 4000 and np.all(np.isfinite(r.q)) and np.max(np.abs(r.v_a)) < 100.0
 
 
 def test_core_modules_import_no_ros():
