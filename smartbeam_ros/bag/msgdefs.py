@@ -7,11 +7,13 @@ LocalMessageDefinitionSource does
 """
 from __future__ import annotations
 
+import glob
 import json
 import os
 import re
+import sys
 
-from ..locations import share_dir
+from ..locations import ensure_ament_prefix, share_dir
 from .errors import BagError
 
 # rosbag2's regexes (local_message_definition_source.cpp), so the dependency
@@ -96,3 +98,31 @@ def type_description_hash(type_name: str) -> str:
             return entry.get('hash_string', '')
     return ''
 
+
+_HASH_TYPES: dict[str, str] | None = None
+
+
+def type_for_hash(type_hash: str) -> str:
+    """The installed message type whose RIHS01 hash is ``type_hash``, or '': the reverse of
+    ``type_description_hash``, so a channel whose schema was lost names its type again.
+    Looks through <prefix>/share/*/msg/*.json on AMENT_PREFIX_PATH and sys.prefix (once)."""
+    global _HASH_TYPES
+    if not type_hash:
+        return ''
+    if _HASH_TYPES is None:
+        ensure_ament_prefix()
+        found: dict[str, str] = {}
+        prefixes = [p for p in os.environ.get('AMENT_PREFIX_PATH', '').split(os.pathsep) if p]
+        for prefix in dict.fromkeys(prefixes + [sys.prefix]):
+            for path in sorted(glob.glob(os.path.join(prefix, 'share', '*', 'msg', '*.json'))):
+                name = f'{path.split(os.sep)[-3]}/msg/{os.path.basename(path)[:-5]}'
+                try:
+                    with open(path, encoding='utf-8') as f:
+                        doc = json.load(f)
+                except (OSError, ValueError):
+                    continue
+                for entry in doc.get('type_hashes', []) if isinstance(doc, dict) else []:
+                    if isinstance(entry, dict) and entry.get('type_name') == name:
+                        found.setdefault(str(entry.get('hash_string', '')), name)
+        _HASH_TYPES = found
+    return _HASH_TYPES.get(type_hash, '')
