@@ -265,14 +265,22 @@ def test_bad_inputs_are_one_line_errors(tmp_path, bag):
     badyaml.mkdir()
     (badyaml / 'metadata.yaml').write_text('rosbag2_bagfile_information: [unclosed\n')
     assert 'not valid YAML' in _one_line_error(badyaml)
-    # A byte flipped inside a chunk: the CRC catches it, on open or on read.
+    # A byte flipped inside a chunk: the CRC catches it when the chunk is read. This used to
+    # raise BagError('corrupted MCAP data'); the contract is now "reading around damage"
+    # (docs/bags.md, Recovery): that chunk is skipped with one warning line (its byte range
+    # and the messages lost, exact from the chunk index), and every other chunk is read.
     data = bytearray((good / 'run1_0.mcap').read_bytes())
     data[len(data) // 3] ^= 0xFF
     corrupt = tmp_path / 'corrupt.mcap'
     corrupt.write_bytes(bytes(data))
-    with pytest.raises(BagError) as info:
-        list(BagReader(str(corrupt)).messages())
-    assert 'corrupted' in str(info.value) and '\n' not in str(info.value)
+    r = BagReader(str(corrupt))
+    got = list(r.messages())
+    skips = [w for w in r.warnings if 'skipped' in w]
+    assert r.damaged and not r.truncated and len(skips) == 1 and '\n' not in skips[0]
+    assert 'CRC' in skips[0] and str(corrupt) in skips[0]
+    lost = r.skipped[0].messages
+    assert 0 < lost < 3 * 2500 and len(got) == 3 * 2500 - lost
+    assert f'{lost} messages lost' in skips[0]
 
 
 _CHILD = textwrap.dedent('''

@@ -10,8 +10,10 @@ import yaml
 from .arrays import first_dims, read_arrays, read_tagged
 from .errors import BagError
 from .format import CONFIG_KEY, CONFIG_RECORD, CUSTOM_DATA_KEY, STORAGE_ID
-from .metadata import read_bag_info
-from .scan import scan, why
+from .indexed import messages as indexed_messages, read_index
+from .metadata import inspect_bag_info
+from .records import MAGIC
+from .scan import Skip, scan
 
 
 class BagReader:
@@ -22,10 +24,21 @@ class BagReader:
     or {}), ``truncated`` (no summary: read up to the last complete chunk),
     ``warnings`` (one-line strings), ``bag_info`` (metadata.yaml body or None),
     ``start_ns``/``end_ns``, ``files``. Unreadable input raises BagError.
+
+    Damage does not stop it: every chunk that verifies is read, each range it could not
+    use is one warning line and a ``scan.Skip`` in ``skipped``, and ``damaged`` says so. A
+    metadata.yaml that cannot be read is a warning, and the .mcap files are read directly.
+    With an intact summary a damaged chunk is found only when it is read (``messages``),
+    as mcap's reader finds it, so ``message_counts`` still include it until then;
+    ``verify=True`` checks every chunk on opening instead (counts exact, file order).
     """
 
-    def __init__(self, path: str):
+    def __init__(self, path: str, verify: bool = False):
         self.path = str(path)
+        self.verify = verify
+        self.skipped: list[Skip] = []
+        self._summaries: dict = {}   # path -> records.Summary, for the indexed files
+        self._skipped_chunks: set = set()
         self.warnings: list[str] = []
         self.bag_info: dict | None = None
         self.files = self._locate()
@@ -53,21 +66,25 @@ class BagReader:
         if os.path.isfile(p):
             return [p]
         meta = os.path.join(p, 'metadata.yaml')
-        if os.path.isfile(meta):
-            self.bag_info = read_bag_info(meta)
-            names = self.bag_info.get('relative_file_paths') or []
-            if not isinstance(names, list) or not names:
-                raise BagError(f'{meta}: lists no storage files (relative_file_paths)')
-            files = [os.path.join(p, os.path.basename(str(n))) for n in names]
-            missing = [f for f in files if not os.path.isfile(f)]
-            if missing:
-                raise BagError(f'{p}: storage file {os.path.basename(missing[0])} listed in '
-                               'metadata.yaml is missing')
-            if self.bag_info.get('storage_identifier') != STORAGE_ID:
-                raise BagError(f'{meta}: storage {self.bag_info.get("storage_identifier")!r} '
-                               'is not supported; allowed: mcap')
-            return files
-        files = sorted(os.path.join(p, n) for n in os.listdir(p) if n.endswith('.mcap'))
+        present = sorted(os.path.join(p, n) for n in os.listdir(p) if n.endswith('.mcap'))
+        if os.path.lexists(meta):
+            info, problem = inspect_bag_info(meta)
+            if info is not None:
+                if info.get('storage_identifier') != STORAGE_ID:
+                    raise BagError(f'{meta}: storage {info.get("storage_identifier")!r} '
+                                   'is not supported; allowed: mcap')
+                files = [os.path.join(p, os.path.basename(n)) for n in info['relative_file_paths']]
+                missing = [f for f in files if not os.path.isfile(f)]
+                if not missing:
+                    self.bag_info = info
+                    return files
+                problem = (f'{p}: storage file {os.path.basename(missing[0])} listed in '
+                           'metadata.yaml is missing')
+            if not present:
+                raise BagError(f'{problem}, and the directory holds no .mcap file')
+            self.warnings.append(f'{problem}; reading the .mcap file(s) of the directory directly')
+            return present
+        files = present
         if not files:
             raise BagError(f'{p}: not a bag (no metadata.yaml and no .mcap file)')
         self.warnings.append(f'{p}: no metadata.yaml (the recording was not closed cleanly); '
@@ -82,30 +99,27 @@ class BagReader:
             raise BagError(f'{path}: cannot read ({exc.strerror or exc.__class__.__name__})') from None
 
     def _index_file(self, path: str) -> None:
-        from mcap.reader import make_reader
         size = os.path.getsize(path)
         with open(path, 'rb') as f:
-            if f.read(8) != b'\x89MCAP0\r\n':
+            if f.read(8) != MAGIC:
                 raise BagError(f'{path}: not an MCAP file (bad magic)')
-            f.seek(0)
-            try:
-                reader = make_reader(f, validate_crcs=True)
-                summary = reader.get_summary()
-                stats = summary.statistics if summary is not None else None
-                if stats is not None:
-                    header = reader.get_header()
-                    records = list(reader.iter_metadata())
-            except Exception:  # noqa: BLE001 - no usable footer/summary: scan instead
-                stats = None
-        if stats is None:
+            state, index = read_index(f.fileno(), size)   # checks the summary CRC
+        if state.startswith('damaged'):
+            self.warnings.append(f'{path}: summary {state}; reading the file by scanning it')
+        if index is None or self.verify:
             self._scan_files.add(path)
             self._index_by_scan(path, size)
             return
-        self.profile, self.library = header.profile, header.library
+        summary, stats = index.summary, index.summary.statistics
+        self._summaries[path] = summary
+        for sk in index.skipped:   # a damaged Header or Metadata record: no message lost
+            self._skip(path, sk)
+        if index.header is not None:
+            self.profile, self.library = index.header.profile, index.header.library
         for cid, ch in summary.channels.items():
             schema = summary.schemas.get(ch.schema_id)
             self._add_channel(ch, schema, stats.channel_message_counts.get(cid, 0))
-        for rec in records:
+        for rec in index.records:
             self.records[rec.name] = dict(rec.metadata)
         if stats.message_count:
             self._extend_time(stats.message_start_time, stats.message_end_time)
@@ -147,14 +161,22 @@ class BagReader:
             self._add_channel(ch, schemas.get(ch.schema_id), counts.get(cid, 0))
         if start is not None:
             self._extend_time(start, end)
+        rep = state['report']
+        self.skipped += rep.skipped
+        self.warnings += [f'{path}: {sk.line(rep.topics)}' for sk in rep.skipped if sk.kind != 'tail']
         if not state['complete']:
             self.truncated = True
-            n = sum(counts.values())
+            n = sum(n for c, n in counts.items() if c in channels)
+            tail = ''.join(f'; {sk.line(rep.topics)}' for sk in rep.skipped if sk.kind == 'tail')
             self.warnings.append(
                 f'{path}: truncated at byte {state["stop"]} of {size} (no summary; the writer did '
-                f'not close); read {n} messages up to the last complete chunk')
-        elif state.get('note'):
-            self.warnings.append(f'{path}: {state["note"]}')
+                f'not close); read {n} messages up to the last complete chunk{tail}')
+        self.warnings += [f'{path}: {note}' for note in rep.notes]
+        orphans = {c: n for c, n in counts.items() if c not in channels}
+        if orphans:
+            self.warnings.append(f'{path}: {sum(orphans.values())} messages on channel id(s) '
+                                 f'{sorted(orphans)} have no Channel record (it was in a damaged '
+                                 'chunk); skipped')
 
     def _load_config(self) -> None:
         text = self.records.get(CONFIG_RECORD, {}).get(CONFIG_KEY)
@@ -198,19 +220,24 @@ class BagReader:
                 yield from self._indexed_messages(path, wanted)
 
     def _indexed_messages(self, path: str, wanted):
-        from mcap.reader import make_reader
-        with open(path, 'rb') as f:
-            reader = make_reader(f, validate_crcs=True)
-            it = reader.iter_messages(topics=None if wanted is None else sorted(wanted),
-                                      log_time_order=True)
-            while True:
-                try:
-                    _, channel, msg = next(it)
-                except StopIteration:
-                    return
-                except Exception as exc:  # noqa: BLE001 - corrupt chunk behind a valid index
-                    raise BagError(f'{path}: corrupted MCAP data ({why(exc)})') from None
-                yield channel.topic, msg.data, msg.log_time, msg.publish_time
+        summary = self._summaries[path]
+        for topic, msg in indexed_messages(path, summary, wanted, lambda sk: self._skip(path, sk)):
+            yield topic, msg.data, msg.log_time, msg.publish_time
+
+    def _skip(self, path: str, sk: Skip) -> None:
+        """A chunk behind an intact index that does not verify: one warning, once."""
+        if (path, sk.start) in self._skipped_chunks:
+            return
+        self._skipped_chunks.add((path, sk.start))
+        self.skipped.append(sk)
+        topics = {c: ch.topic for c, ch in self._summaries[path].channels.items()}
+        self.warnings.append(f'{path}: {sk.line(topics)}')
+
+    @property
+    def damaged(self) -> bool:
+        """Some range of the data could not be used (messages lost, or a damaged record);
+        a file that merely ends early is ``truncated``."""
+        return any(sk.kind != 'tail' for sk in self.skipped)
 
     def _scan_messages(self, path: str, wanted):
         from mcap.records import Channel, Message
