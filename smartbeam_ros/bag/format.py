@@ -13,3 +13,4 @@ DEFAULT_FLUSH_INTERVAL = 1.0     # s of wall time between chunks at most (while 
 CONFIG_RECORD = 'smartbeam_run'           # MCAP Metadata record holding the run config
 CONFIG_KEY = 'config_json'
 CUSTOM_DATA_KEY = 'smartbeam_run.config_json'  # the same JSON in metadata.yaml custom_data
+ROSBAG2_RECORD = 'rosbag2'                # MCAP Metadata record rosbag2 writes at close

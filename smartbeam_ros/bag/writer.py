@@ -1,4 +1,12 @@
-"""BagWriter: one rosbag2-compatible MCAP bag directory, chunk by chunk (see the package docstring)."""
+"""BagWriter: one rosbag2-compatible MCAP bag directory, chunk by chunk (see the package docstring).
+
+Write failures (ENOSPC, EIO, EROFS, any OSError) stop the recording in one line:
+the mcap Writer writes to a ``files.GuardedFile``, which hands each record group
+to the OS whole or cuts the partial write off again, so the file ends after its
+last complete record group; the writer then aborts (no summary, no
+metadata.yaml: the bag reads as truncated, and ``reindex`` repairs it) and raises
+one BagError naming the file, the OS reason and what is on disk.
+"""
 from __future__ import annotations
 
 import json
@@ -8,11 +16,12 @@ from typing import Any, Mapping
 
 from .. import __version__
 from ..outputs import atomic_write
-from .errors import BagError
+from .errors import BagError, os_reason
+from .files import GuardedFile, remove_quietly, try_lock
 from .format import (CONFIG_KEY, CONFIG_RECORD, CUSTOM_DATA_KEY, DEFAULT_CHUNK_DURATION,
-                     DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL, PROFILE, SCHEMA_ENCODING,
-                     SERIALIZATION, STORAGE_ID, VERSION)
-from .metadata import dump_yaml
+                     DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_INTERVAL, PROFILE, ROSBAG2_RECORD,
+                     SCHEMA_ENCODING, SERIALIZATION)
+from .metadata import bag_info, dump_yaml, metadata_text
 from .msgdefs import message_definition, type_description_hash
 from .qos import qos_profiles
 
@@ -28,6 +37,10 @@ class BagWriter:
     forces each chunk to disk (power loss, not only a killed process).
     Used as a context manager, an exception in the body aborts: the chunks
     written so far stay readable, but the bag is left truncated, not complete.
+    An OSError while writing (full disk, I/O error, read-only file system) aborts the
+    same way and raises one BagError; ``failed`` then holds it, and every later call
+    raises "stopped by an earlier error". The writer holds an advisory lock (flock) on
+    the .mcap file while it is open, so ``reindex`` refuses a bag being written.
     """
 
     def __init__(self, path: str, chunk_size: int = DEFAULT_CHUNK_SIZE, metadata: dict | None = None,
@@ -59,20 +72,27 @@ class BagWriter:
         self.flush_interval = float(flush_interval)
         self.fsync = fsync
 
+        self.failed: str | None = None
         try:
-            self._file = open(self.mcap_path, 'xb')
+            self._file = GuardedFile(self.mcap_path, 'xb')
         except OSError as exc:
-            raise BagError(f'{self.mcap_path}: cannot create ({exc.strerror})') from None
-        # The mcap writer's own size trigger would close a chunk into Python's
-        # file buffer only, where a SIGKILL loses it; so it is disabled and
-        # chunks are closed here with Writer.flush(), which also hands them to the OS.
+            raise BagError(f'{self.mcap_path}: cannot create ({os_reason(exc)})') from None
+        try_lock(self._file.fileno())
+        # The mcap writer's own size trigger is disabled and chunks are closed here with
+        # Writer.flush(). The stream is unbuffered: what the writer writes is at the OS at
+        # once, so the header and run config survive even a crash before the first chunk.
         self._writer = Writer(self._file, chunk_size=1 << 62, compression=CompressionType.NONE,
                               enable_crcs=True)
-        self._writer.start(profile=PROFILE,
-                           library=f'smartbeam_ros {__version__} (mcap-python {_mcap_version()})')
-        if self.metadata:
-            self._writer.add_metadata(CONFIG_RECORD, {CONFIG_KEY: config_json})
-        self._file.flush()  # header and run config survive even a crash before the first chunk
+        try:
+            self._writer.start(profile=PROFILE,
+                               library=f'smartbeam_ros {__version__} (mcap-python {_mcap_version()})')
+            if self.metadata:
+                self._writer.add_metadata(CONFIG_RECORD, {CONFIG_KEY: config_json})
+        except OSError as exc:
+            self._file.close()
+            remove_quietly(self.mcap_path)
+            raise BagError(f'{self.mcap_path}: cannot write the MCAP header ({os_reason(exc)}); '
+                           'no bag written') from None
 
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, dict] = {}   # name -> {type, channel, qos, hash, count, seq}
@@ -107,7 +127,7 @@ class BagWriter:
             try:
                 os.makedirs(p)
             except OSError as exc:
-                raise BagError(f'{p}: cannot create bag directory ({exc.strerror})') from None
+                raise BagError(f'{p}: cannot create bag directory ({os_reason(exc)})') from None
 
     def add_topic(self, name: str, type_name: str, qos=None) -> None:
         """Register a topic: its schema (once per type) and channel. ``qos`` is the offer:
@@ -136,8 +156,10 @@ class BagWriter:
         self._check_open()
         clean = {str(k): v if isinstance(v, str) else json.dumps(v, sort_keys=True, default=str)
                  for k, v in data.items()}
-        self._writer.add_metadata(name, clean)
-        self._file.flush()
+        try:
+            self._writer.add_metadata(name, clean)
+        except OSError as exc:
+            self._fail(f'writing metadata record {name!r}', exc)
 
     # -------------------------------------------------------------- writing
     def write(self, topic: str, data: bytes, log_time_ns: int, publish_time_ns: int | None = None,
@@ -180,70 +202,99 @@ class BagWriter:
         from a timer, so an idle stream is durable too)."""
         self._check_open()
         had = self._pending
-        self._writer.flush()
+        pos = self._file.tell()
+        try:
+            self._writer.flush()
+        except OSError as exc:
+            what = f'writing chunk {self.chunk_count + 1}'
+            if had and self._file.tell() > pos:
+                # The chunk record went through (writes are whole or cut back); only its
+                # MessageIndex records failed: its messages are in the file.
+                self._chunk_on_disk()
+                what = f'writing the index of chunk {self.chunk_count}'
+            self._fail(what, exc)
         if self.fsync:
-            os.fsync(self._file.fileno())
+            try:
+                self._file.fsync()
+            except OSError as exc:
+                self._fail(f'fsync after chunk {self.chunk_count + bool(had)} (the kernel may '
+                           'have dropped written pages)', exc)
         if had:
-            self.chunk_count += 1
+            self._chunk_on_disk()
+        self._last_flush = time.monotonic()
+
+    def _chunk_on_disk(self) -> None:
+        self.chunk_count += 1
         self.flushed_message_count = self.message_count
         self._pending = self._pending_bytes = 0
-        self._last_flush = time.monotonic()
 
     # -------------------------------------------------------------- closing
     def bag_metadata(self) -> dict:
         """The rosbag2_bagfile_information body (what metadata.yaml holds)."""
-        empty = self.message_count == 0
-        start = (1 << 63) - 1 if empty else self.start_ns  # rosbag2's "no message yet"
-        duration = 0 if empty else self.end_ns - self.start_ns
-        rel = os.path.basename(self.mcap_path)
-        return {
-            'version': VERSION,
-            'storage_identifier': STORAGE_ID,
-            'duration': {'nanoseconds': duration},
-            'starting_time': {'nanoseconds_since_epoch': start},
-            'message_count': self.message_count,
-            'topics_with_message_count': [
-                {'topic_metadata': {'name': name, 'type': t['type'],
-                                    'serialization_format': SERIALIZATION,
-                                    'offered_qos_profiles': t['qos'],
-                                    'type_description_hash': t['hash']},
-                 'message_count': t['count']}
-                for name, t in self._topics.items()],
-            'compression_format': '',
-            'compression_mode': '',
-            'relative_file_paths': [rel],
-            'files': [{'path': rel, 'starting_time': {'nanoseconds_since_epoch': start},
-                       'duration': {'nanoseconds': duration}, 'message_count': self.message_count}],
-            'custom_data': dict(self.custom_data) or None,
-            'ros_distro': self.ros_distro,
-        }
+        return bag_info(os.path.basename(self.mcap_path), self._topics, self.message_count,
+                        self.start_ns, self.end_ns, self.custom_data, self.ros_distro)
 
     def close(self) -> None:
-        """Finish the MCAP (summary, indexes) and write metadata.yaml. Idempotent."""
+        """Finish the MCAP (summary, indexes) and write metadata.yaml. Idempotent. A write
+        failure raises one BagError: in the MCAP file the bag is left truncated (every chunk
+        that reached the disk readable, reindex repairs it); in metadata.yaml the MCAP file
+        is complete and reindex writes metadata.yaml."""
         if self.closed:
+            self._check_failed()
             return
         info = self.bag_metadata()
-        self._writer.add_metadata('rosbag2', {'serialized_metadata': dump_yaml(info)})
-        if self._pending:
-            self.chunk_count += 1  # finish() closes the open chunk
-        self._writer.finish()
+        pending, pos = self._pending, None
+        try:
+            self._writer.add_metadata(ROSBAG2_RECORD, {'serialized_metadata': dump_yaml(info)})
+            pos = self._file.tell()
+            self._writer.finish()   # the open chunk first, then DataEnd, summary, footer
+            if self.fsync:
+                self._file.fsync()
+        except OSError as exc:
+            if pending and pos is not None and self._file.tell() > pos:
+                self._chunk_on_disk()   # the last chunk reached the file; the summary did not
+            self._fail('writing the summary at close', exc)
+        if pending:
+            self._chunk_on_disk()
         self._file.close()
         self.closed = True
-        # metadata.yaml appears complete or not at all
-        atomic_write(os.path.join(self.path, 'metadata.yaml'),
-                     dump_yaml({'rosbag2_bagfile_information': info}), fsync=self.fsync)
+        target = os.path.join(self.path, 'metadata.yaml')
+        try:   # metadata.yaml appears complete or not at all
+            atomic_write(target, metadata_text(info), fsync=self.fsync)
+        except OSError as exc:
+            self.failed = (f'{target}: cannot write ({os_reason(exc)}); the MCAP file is '
+                           'complete, reindex writes metadata.yaml')
+            raise BagError(self.failed) from None
 
     def abort(self) -> None:
-        """Stop without summary or metadata.yaml: what is written reads as truncated."""
+        """Stop without summary or metadata.yaml: what is written reads as truncated.
+        Quiet: a write failure here leaves the file as it was before the failing write."""
         if self.closed:
             return
         try:
             self._writer.flush()
+        except OSError:
+            pass   # the GuardedFile has cut the partial write back and stopped
         finally:
             self._file.close()
             self.closed = True
 
+    def _fail(self, what: str, exc: OSError):
+        """Stop for good after a write failure: one BagError saying what is on disk."""
+        self.failed = (f'{self.mcap_path}: {what} failed: {os_reason(exc)}; recording stopped, '
+                       f'the {self.flushed_message_count} messages in {self.chunk_count} chunks '
+                       'before it are on disk (no summary, no metadata.yaml: the bag reads as '
+                       'truncated; smartbeam reindex repairs it)')
+        self._file.close()
+        self.closed = True
+        raise BagError(self.failed) from None
+
+    def _check_failed(self) -> None:
+        if self.failed:
+            raise BagError(f'bag writer stopped by an earlier error: {self.failed}')
+
     def _check_open(self) -> None:
+        self._check_failed()
         if self.closed:
             raise BagError(f'{self.path}: bag writer is closed')
 
