@@ -1,4 +1,4 @@
-"""The `smartbeam` command: model, simulate, analyze, run, bench, study, replay.
+"""The `smartbeam` command: model, simulate, analyze, run, bench, study, replay, reindex.
 
 Each subcommand lives in its own module of this package with
 ``register(subparsers)``; this file only dispatches and turns expected failures
@@ -14,7 +14,8 @@ import sys
 from ..params import ConfigError
 
 # One module per command, each with register(subparsers), in help order.
-SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay')
+SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay',
+                      'reindex')
 
 
 class OneLineParser(argparse.ArgumentParser):
