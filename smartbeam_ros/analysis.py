@@ -71,6 +71,7 @@ class Run:
     problems: list = field(default_factory=list)  # why it is not complete, one line each
     status: dict | None = field(default=None, repr=False)   # the plant's final status
     v_command: np.ndarray | None = field(default=None, repr=False)
+    damaged: bool = False     # byte ranges of the bag were skipped (see its warnings)
 
     @property
     def samples(self) -> int:
@@ -83,7 +84,8 @@ class Run:
     def to_dict(self) -> dict:
         return {'bag': self.bag, 'controller': self.controller, 'disturbance': self.disturbance,
                 'metrics': jsonable(self.metrics), 'truncated': self.truncated,
-                'complete': self.complete, 'problems': list(self.problems), 'mode': self.mode,
+                'damaged': self.damaged, 'complete': self.complete, 'problems': list(self.problems),
+                'mode': self.mode,
                 'sample_rate': self.sample_rate, 'samples': self.samples, 'time_base': self.time_base,
                 'realtime': jsonable(self.realtime)}
 
@@ -188,10 +190,11 @@ def settling_window_of(cfg: dict) -> float | None:
 
 
 def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: dict | None,
-                       truncated: bool, problems: list[Problem]) -> Run:
+                       truncated: bool, problems: list[Problem], damaged: bool = False) -> Run:
     """A Run from a recording: ``tagged`` {topic: bag.arrays.Tagged} with at least the modal
     state and the actuator voltages, ``dims`` the modal state's data layout, ``cfg`` the stored
-    run configuration, ``status`` the plant's final status. Raises Unusable; appends warnings."""
+    run configuration, ``status`` the plant's final status, ``truncated``/``damaged`` what the
+    bag reader says. Raises Unusable; appends warnings."""
     from . import completeness
     from .metrics import compute_metrics
 
@@ -228,7 +231,7 @@ def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: d
         if v_command is not None:
             v_command = np.ascontiguousarray(v_command)
         time_base = 'sample index k (sample tag) -> t_k'
-    elif mode in INDEXED_MODES and rate:
+    elif mode in INDEXED_MODES and rate and not damaged:
         q_ns, VA = ms.log_ns, act.data
         n = min(len(X), len(VA))
         if len(X) != len(VA) and not truncated:
@@ -239,7 +242,9 @@ def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: d
         q, v_a = np.ascontiguousarray(X[:n, :n_modes]), np.ascontiguousarray(VA[:n])
         time_base = 'sample index k -> t_k'
     else:
-        if mode in INDEXED_MODES:
+        if mode in INDEXED_MODES and rate:   # messages lost mid-bag: message k is not sample k
+            warn(f'{path}: damaged {mode} bag without sample tags; using log time')
+        elif mode in INDEXED_MODES:
             warn(f'{path}: {mode} bag without a valid sample_rate; using log time')
         q_ns, va_ns, VA = ms.log_ns, act.log_ns, act.data
         t = (q_ns - q_ns[0]) * 1e-9
@@ -273,7 +278,7 @@ def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: d
     return Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
                metrics=metrics, truncated=truncated, mode=mode, sample_rate=rate,
                time_base=time_base, t=t, q=q, v_a=v_a, config=cfg, complete=complete, problems=why,
-               status=status, v_command=v_command)
+               status=status, v_command=v_command, damaged=damaged)
 
 
 def one_line(exc: BaseException) -> str:
@@ -285,10 +290,11 @@ def one_line(exc: BaseException) -> str:
 def markdown_table(runs: Iterable[Run]) -> str:
     """One row per run; per-mode and per-actuator metrics as comma-separated lists."""
     head = (['bag', 'controller', 'disturbance'] + [label for _, label in METRIC_COLUMNS]
-            + ['truncated', 'complete'])
+            + ['truncated', 'damaged', 'complete'])
     return _table(head, ([os.path.basename(os.path.normpath(r.bag)), r.controller, r.disturbance]
                          + [numbers(r.metrics.get(key), ', ', 3) for key, _ in METRIC_COLUMNS]
-                         + ['yes' if r.truncated else 'no', _complete_cell(r)] for r in runs))
+                         + ['yes' if r.truncated else 'no', 'yes' if r.damaged else 'no',
+                            _complete_cell(r)] for r in runs))
 
 
 def _complete_cell(r: Run) -> str:
@@ -365,6 +371,9 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None) ->
             f.write(f'- `{key}`: {text}\n')
         if any(r.truncated for r in runs):
             f.write('\nTruncated bags (writer killed) are analysed up to their last complete chunk.\n')
+        if any(r.damaged for r in runs):
+            f.write('\nDamaged bags are analysed without the byte ranges the reader skipped '
+                    '(one warning each).\n')
         unsure = [r for r in runs if r.complete is not True]
         if unsure:
             f.write('\n## Incomplete or unchecked recordings\n\n')

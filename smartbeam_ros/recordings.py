@@ -173,9 +173,13 @@ def load_run(path: str, problems: list[Problem]):
         problems.append(Problem(path, f'{path}: no run configuration stored; controller and '
                                       'disturbance unknown, time from log time', False))
     wanted = [t for t in topics.PER_SAMPLE_TOPICS if reader.topics.get(t) == topics.FLOAT_ARRAY]
+    seen = len(reader.warnings)
     tagged = reader.tagged(wanted)  # one pass over the file
-    return run_from_recording(path, cfg, tagged, reader.dims(topics.MODAL_STATE), plant_status(reader),
-                              reader.truncated, problems)
+    dims, status = reader.dims(topics.MODAL_STATE), plant_status(reader)
+    # a damaged chunk behind an intact index is found while reading
+    problems += [Problem(path, w, False) for w in reader.warnings[seen:]]
+    return run_from_recording(path, cfg, tagged, dims, status, reader.truncated, problems,
+                              damaged=reader.damaged)
 
 
 def analyze_bags(paths: Iterable[str], out_dir: str | None = None,

@@ -218,18 +218,21 @@ def _cli(argv, capsys):
     return code, out, err
 
 
+def _damaged_bags(root: Path, good: str) -> dict:
+    """A byte flipped inside a chunk, with and without the summary."""
+    data = bytearray((Path(good) / f'{Path(good).name}_0.mcap').read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    damaged = {'corrupted': root / 'corrupted.mcap', 'corrupted+cut': root / 'cut_corrupt.mcap'}
+    damaged['corrupted'].write_bytes(bytes(data))
+    damaged['corrupted+cut'].write_bytes(bytes(data[: len(data) * 3 // 4]))  # truncated too
+    return damaged
+
+
 def _bad_bags(root: Path, good: str) -> dict:
     """Paths of every kind of bad input, by what is wrong with them."""
     bad = {}
     bad['not a bag'] = root / 'notes.txt'
     bad['not a bag'].write_text('just text\n')
-    data = bytearray((Path(good) / f'{Path(good).name}_0.mcap').read_bytes())
-    data[len(data) // 2] ^= 0xFF
-    bad['corrupted'] = root / 'corrupted.mcap'
-    bad['corrupted'].write_bytes(bytes(data))
-    cut = root / 'cut_corrupt.mcap'  # truncated *and* damaged before the cut
-    cut.write_bytes(bytes(data[: len(data) * 3 // 4]))
-    bad['corrupted+cut'] = cut
     with BagWriter(str(root / 'clock_only'), metadata={'mode': 'lockstep'}) as w:
         w.add_topic(topics.CLOCK, topics.CLOCK_TYPE)
         from rosgraph_msgs.msg import Clock
@@ -246,18 +249,34 @@ def test_cli_bad_inputs_one_line_each_exit_2(study, tmp_path, capsys):
     _, bags = study
     good = bags[('off', 'sine')][0]
     bad = _bad_bags(tmp_path, good)
-    code, out, err = _cli([good, *map(str, bad.values()), '--json'], capsys)
+    damaged = _damaged_bags(tmp_path, good)
+    code, out, err = _cli([good, *map(str, bad.values()), *map(str, damaged.values()), '--json'],
+                          capsys)
     assert code == 2
     assert 'Traceback' not in err and 'Traceback' not in out
     doc = json.loads(out)
-    assert [r['bag'] for r in doc['runs']] == [good]  # the good bag is still analysed
     lines = err.strip().splitlines()
     for kind, path in bad.items():
         mine = [line for line in lines if str(path) in line and 'error:' in line]
         assert len(mine) == 1, (kind, lines)
     assert any('empty bag' in line for line in lines)
     assert any('not a smartbeam run' in line for line in lines)
-    assert any('corrupted' in line for line in lines)
+    # A byte flipped inside a chunk used to make the bag unusable ('corrupted', an error);
+    # now (docs/bags.md, Recovery) the other chunks are analysed, the skipped chunk is one
+    # warning line, and the run is marked damaged (and incomplete: samples are missing).
+    runs = {r['bag']: r for r in doc['runs']}
+    assert set(runs) == {good, str(damaged['corrupted'])}  # the good bag is still analysed
+    assert not runs[good]['damaged']
+    run = runs[str(damaged['corrupted'])]
+    assert run['damaged'] and not run['truncated'] and run['complete'] is False
+    assert 0 < run['samples'] <= runs[good]['samples']
+    for kind, path in damaged.items():
+        mine = [line for line in lines if str(path) in line and 'skipped' in line]
+        assert len(mine) == 1 and mine[0].startswith('smartbeam analyze: warning: '), (kind, lines)
+        assert 'messages lost' in mine[0]
+    # Cut as well, inside the index after the damaged chunk: no complete chunk is left.
+    cut = [line for line in lines if str(damaged['corrupted+cut']) in line and 'error:' in line]
+    assert len(cut) == 1 and 'empty bag' in cut[0], lines
 
 
 def test_cli_table_and_outputs(study, tmp_path, capsys):
