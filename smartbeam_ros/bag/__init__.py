@@ -22,12 +22,17 @@ Crash safety: the writer closes a chunk (and hands it to the OS) when it holds
 ``flush_interval`` seconds of wall time have passed since the last chunk. A
 killed writer therefore loses only the chunk it was filling; metadata.yaml and
 the summary exist only after a clean ``close()``, so an interrupted bag never
-looks complete. BagReader reads such a bag by streaming its records up to the
-last complete chunk (``scan``) and sets ``truncated``.
+looks complete. A write failure (full disk, I/O error) stops the writer the
+same way, in one BagError. BagReader reads such a bag by scanning its records
+up to the last complete chunk (``scan``) and sets ``truncated``; it reads around
+damaged chunks (``damaged``, one warning per skipped range), and ``reindex``
+rebuilds the summary, index and metadata.yaml (docs/bags.md, Recovery).
 
-Modules: ``writer`` (BagWriter), ``reader`` (BagReader), ``scan``, ``metadata``,
+Modules: ``writer`` (BagWriter), ``reader`` (BagReader), ``records`` (strict MCAP
+record parsing, the summary), ``scan`` (the resynchronising scan), ``indexed``
+(reading through the summary around damaged chunks), ``reindex``, ``metadata``,
 ``msgdefs``, ``qos``, ``arrays`` (Float64MultiArray topics as numpy arrays),
-``format`` (constants), ``errors`` (BagError).
+``files`` (the guarded output stream), ``format`` (constants), ``errors`` (BagError).
 """
 from __future__ import annotations
 
