@@ -526,6 +526,7 @@ def test_writer_io_error_is_one_line_and_aborts(tmp_path, monkeypatch, msgs, err
     assert errno.errorcode[err] in text and 'reindex' in text and w.closed and w.failed
     with pytest.raises(BagError, match='earlier error'):
         w.write('/raw', b'x', 10**12)
+    w.close()   # quiet: the failure was raised once (a recorder closes in a finally)
     monkeypatch.undo()
     assert sorted(os.listdir(bag)) == ['bag_0.mcap']   # never looks complete
     n = w.flushed_message_count

@@ -38,8 +38,8 @@ class BagWriter:
     Used as a context manager, an exception in the body aborts: the chunks
     written so far stay readable, but the bag is left truncated, not complete.
     An OSError while writing (full disk, I/O error, read-only file system) aborts the
-    same way and raises one BagError; ``failed`` then holds it, and every later call
-    raises "stopped by an earlier error". The writer holds an advisory lock (flock) on
+    same way and raises one BagError; ``failed`` then holds it, and every later write
+    raises "stopped by an earlier error" (close and abort do nothing). The writer holds an advisory lock (flock) on
     the .mcap file while it is open, so ``reindex`` refuses a bag being written.
     """
 
@@ -238,9 +238,9 @@ class BagWriter:
         """Finish the MCAP (summary, indexes) and write metadata.yaml. Idempotent. A write
         failure raises one BagError: in the MCAP file the bag is left truncated (every chunk
         that reached the disk readable, reindex repairs it); in metadata.yaml the MCAP file
-        is complete and reindex writes metadata.yaml."""
+        is complete and reindex writes metadata.yaml. After a failure (raised once, kept in
+        ``failed``) close() does nothing, as abort()."""
         if self.closed:
-            self._check_failed()
             return
         info = self.bag_metadata()
         pending, pos = self._pending, None
