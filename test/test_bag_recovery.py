@@ -818,14 +818,16 @@ def test_enospc_on_a_small_tmpfs(tmp_path):
         pytest.skip('unshare(1) is not installed')
     mnt = tmp_path / 'mnt'
     mnt.mkdir()
+    mount = ['unshare', '-m', '--propagation', 'private', 'sh', '-c',
+             f'mount -t tmpfs -o size=256k tmpfs "{mnt}" && ']
+    probe = subprocess.run(mount[:-1] + [mount[-1] + f'umount "{mnt}"'], capture_output=True,
+                           text=True, timeout=60)
+    if probe.returncode != 0:   # no private mount namespace here (not root, no CAP_SYS_ADMIN)
+        pytest.skip(f'unshare -m / mount tmpfs not permitted: {probe.stderr.strip()}')
     script = tmp_path / 'enospc.py'
     script.write_text(_ENOSPC_SCRIPT)
-    cmd = ['unshare', '-m', '--propagation', 'private', 'sh', '-c',
-           f'mount -t tmpfs -o size=256k tmpfs "{mnt}" && exec "{sys.executable}" "{script}" "{mnt}"']
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
-    if proc.returncode != 0 and ('Operation not permitted' in proc.stderr
-                                 or 'Permission denied' in proc.stderr):
-        pytest.skip(f'private mount namespace not permitted here: {proc.stderr.strip()}')
+    proc = subprocess.run(mount[:-1] + [mount[-1] + f'exec "{sys.executable}" "{script}" "{mnt}"'],
+                          capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     print('\n' + json.dumps(out, indent=1))
