@@ -18,7 +18,7 @@ def register(subparsers):
                     'repaired file is written beside the original, read back and verified, and '
                     'only then replaces it; the original bytes are kept as <file>.mcap.orig '
                     'unless the repair only appended to them. Exit status 0: repaired or nothing '
-                    'to do; 1: could not repair (the bag is left as it was); 2: not a bag.')
+                    'to do; 1: could not repair (one line why; the original data is kept); 2: not a bag.')
     p.add_argument('bag', metavar='BAG', help='bag directory (the one holding the .mcap file)')
     p.add_argument('--json', action='store_true',
                    help='print the report as JSON (action, chunks, messages, topics, skipped, '
