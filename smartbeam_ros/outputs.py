@@ -45,6 +45,14 @@ class OutputError(Exception):
     path, the OS reason and where the partial output is kept; the command exits 1."""
 
 
+def os_reason(exc: OSError) -> str:
+    """An OSError's reason as one line: 'No space left on device [ENOSPC]'."""
+    import errno
+    name = errno.errorcode.get(exc.errno or 0, '')
+    text = exc.strerror or (str(exc).splitlines()[0] if str(exc) else exc.__class__.__name__)
+    return f'{text} [{name}]' if name else text
+
+
 def os_error_line(exc: OSError, path: str | None = None) -> str:
     """``<file>: <OS reason>`` for an OSError; ``path`` when the error names no file
     (a failed write or flush of an open file does not)."""

@@ -1,4 +1,4 @@
-"""The `smartbeam` command: model, simulate, analyze, run, bench, study, replay.
+"""The `smartbeam` command: model, simulate, analyze, run, bench, study, replay, reindex.
 
 Each subcommand lives in its own module of this package with
 ``register(subparsers)``; this file only dispatches and turns expected failures
@@ -18,7 +18,8 @@ from ..outputs import OutputError, os_error_line
 from ..params import ConfigError
 
 # One module per command, each with register(subparsers), in help order.
-SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay', 'estop')
+SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay',
+                      'reindex', 'estop')
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -56,12 +57,12 @@ def main(argv=None) -> int:
             previous[sig] = signal.signal(sig, _interrupt)
     try:
         return int(args.handler(args) or 0)
+    except OutputError as exc:   # first: a failed bag write is both a BagError and this
+        print(f'smartbeam {args.command}: error: {exc}', file=sys.stderr)
+        return 1
     except ConfigError as exc:
         print(f'smartbeam {args.command}: error: {exc}', file=sys.stderr)
         return 2
-    except OutputError as exc:
-        print(f'smartbeam {args.command}: error: {exc}', file=sys.stderr)
-        return 1
     except OSError as exc:
         # Last resort: the commands name their outputs themselves.
         print(f'smartbeam {args.command}: error: {os_error_line(exc)}', file=sys.stderr)
