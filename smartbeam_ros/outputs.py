@@ -327,6 +327,8 @@ class OutputDir:
         if isinstance(exc, OSError):
             raise OutputError(f'writing the {self.kind} failed: {os_error_line(exc, self.work)}'
                               + (f'; {self.note}' if self.note else '')) from exc
+        if isinstance(exc, OutputError) and self.note:   # a failed write (BagWriteError): exit 1
+            raise OutputError(f'{exc}; {self.note}') from exc
         if isinstance(exc, ConfigError) and self.note:
             raise ConfigError(f'{exc}; {self.note}') from exc
         return False

@@ -43,6 +43,12 @@ TOPICS = (('/beam/modal_state', FLOAT_ARRAY), ('/raw', FLOAT_ARRAY), ('/clock', 
 
 
 # ----------------------------------------------------------------- helpers
+
+
+def _files(path):
+    """A bag directory's files; the project's output marker is part of every bag it writes."""
+    return sorted(e for e in os.listdir(path) if e != '.smartbeam-output')
+
 def messages(n):
     """[(topic, cdr, log_ns, pub_ns)] for k < n, three topics per step of 1 ms."""
     from rclpy.serialization import serialize_message
@@ -220,7 +226,7 @@ def test_reindex_leaves_a_complete_bag_alone(tmp_path, good):
     assert sha(bag / 'run_0.mcap') == mcap_sha
     assert (bag / 'metadata.yaml').read_text() == text   # byte-identical to BagWriter's
     assert reindex(str(bag)).action == 'nothing to do'
-    assert sorted(p.name for p in bag.iterdir()) == ['metadata.yaml', 'run_0.mcap']
+    assert _files(bag) == ['metadata.yaml', 'run_0.mcap']
 
 
 # ----------------------------------------------------------------- SIGKILL
@@ -528,7 +534,7 @@ def test_writer_io_error_is_one_line_and_aborts(tmp_path, monkeypatch, msgs, err
         w.write('/raw', b'x', 10**12)
     w.close()   # quiet: the failure was raised once (a recorder closes in a finally)
     monkeypatch.undo()
-    assert sorted(os.listdir(bag)) == ['bag_0.mcap']   # never looks complete
+    assert _files(bag) == ['bag_0.mcap']   # never looks complete
     n = w.flushed_message_count
     assert n > 0 and w.chunk_count == 3
     rep = scan_file(str(bag / 'bag_0.mcap'))
@@ -557,7 +563,7 @@ def test_full_disk_while_writing_the_summary(tmp_path, monkeypatch, msgs):
     text = one_line(info.value)
     assert 'writing the summary at close failed: No space left on device' in text
     assert 'the 1200 messages in 8 chunks' in text and w.flushed_message_count == 1200
-    assert sorted(os.listdir(bag)) == ['bag_0.mcap']
+    assert _files(bag) == ['bag_0.mcap']
     r, rows = read(bag)
     assert r.truncated and len(rows) == 1200
     rep = reindex(str(bag))
@@ -578,7 +584,7 @@ def test_metadata_yaml_write_failure_at_close(tmp_path, monkeypatch, msgs):
         w.close()
     monkeypatch.undo()
     assert 'metadata.yaml: cannot write (No space left on device' in one_line(info.value)
-    assert sorted(os.listdir(bag)) == ['bag_0.mcap']
+    assert _files(bag) == ['bag_0.mcap']
     rep = reindex(str(bag))
     assert rep.action == 'metadata.yaml written'
     ref = tmp_path / 'ref' / 'bag'
@@ -592,7 +598,7 @@ def test_header_write_failure_leaves_no_file(tmp_path, monkeypatch):
         BagWriter(str(tmp_path / 'bag'), metadata=CONFIG)
     monkeypatch.undo()
     assert 'cannot write the MCAP header (Input/output error [EIO])' in one_line(info.value)
-    assert os.listdir(tmp_path / 'bag') == []
+    assert _files(tmp_path / 'bag') == []
 
 
 # ----------------------------------------------------------------- reindex failing midway
@@ -732,7 +738,7 @@ def test_cli_reindex_exit_codes_and_one_line_errors(tmp_path, msgs, good, capsys
     assert p.returncode == 1 and len(p.stderr.splitlines()) == 1, p.stderr
     assert 'nothing recoverable' in p.stderr and 'Channel records' in p.stderr
     assert json.loads(p.stdout)['exit_code'] == 1
-    assert mcap.read_bytes() == bytes(data) and sorted(os.listdir(lost)) == ['lost_0.mcap']
+    assert mcap.read_bytes() == bytes(data) and _files(lost) == ['lost_0.mcap']
     refused = tmp_path / 'refused'
     mcap = write(refused, msgs[:300], close=False)
     Path(str(mcap) + '.orig').write_bytes(b'earlier')
@@ -768,7 +774,7 @@ _ENOSPC_SCRIPT = textwrap.dedent('''
         w.write('/x', payload(0), 0)
     except BagError as exc:
         out['later'] = str(exc)
-    out['files'] = sorted(os.listdir(bag))
+    out['files'] = sorted(e for e in os.listdir(bag) if e != '.smartbeam-output')
     mcap = os.path.join(bag, 'bag_0.mcap')
     crashed = open(mcap, 'rb').read()
     sha = hashlib.sha256(crashed).hexdigest()
@@ -783,12 +789,12 @@ _ENOSPC_SCRIPT = textwrap.dedent('''
     except ReindexError as exc:
         out['reindex_full'] = str(exc)
     out['unchanged'] = hashlib.sha256(open(mcap, 'rb').read()).hexdigest() == sha
-    out['files_after_fail'] = sorted(os.listdir(bag))
+    out['files_after_fail'] = sorted(e for e in os.listdir(bag) if e != '.smartbeam-output')
     # space freed (remount bigger): reindex, then the readers nobody here wrote
     subprocess.run(['mount', '-o', 'remount,size=4m', mnt], check=True)
     rep = reindex(bag)
     out['reindex'] = rep.lines()
-    out['files_after'] = sorted(os.listdir(bag))
+    out['files_after'] = sorted(e for e in os.listdir(bag) if e != '.smartbeam-output')
     from rosbags.rosbag2 import Reader
     with Reader(bag) as rr:
         out['rosbags_ok'] = [(c.topic, t, bytes(d)) for c, t, d in rr.messages()] == rows

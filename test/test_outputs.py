@@ -257,7 +257,7 @@ def test_failing_simulate_with_overwrite_keeps_the_old_bag_and_names_the_partial
 
     def failing(self, *a, **k):
         calls.append(1)
-        if len(calls) > 6000:   # after 1.2 s of five topics
+        if len(calls) > 7200:   # after 1.2 s of six topics
             raise OSError(errno.EIO, os.strerror(errno.EIO))
         return real(self, *a, **k)
     monkeypatch.setattr(BagWriter, 'write', failing)
@@ -431,7 +431,10 @@ def test_full_disk_is_one_line_and_the_partial_bag_is_readable(tmp_path, size, c
     assert os.strerror(errno.ENOSPC) in line and f'the partial bag is kept in {mnt}/out' in line
     reader = BagReader(str(copy))   # the partial bag as it was left on the full disk
     assert reader.truncated
-    assert reader.message_counts.get('/beam/modal_state', 0) == 1000 * chunks
+    n = reader.message_counts.get('/beam/modal_state', 0)
+    # every complete chunk before the full disk is readable: none fits in 64 KiB, 1 MiB holds
+    # at least half a second of samples (chunks close at 768 KiB or 1 s)
+    assert n == 0 if chunks == 0 else n >= 500, n
     shutil.rmtree(copy)
 
 
