@@ -231,14 +231,21 @@ class PSMCLaw:
         self.f = np.zeros_like(self.kchi)
         self.saturated = np.zeros(self.kchi.shape, dtype=bool)
 
-    def compute(self, e, edot, xi=None):
-        """(u, f, f_star, e_chi_new, saturated) without changing the state."""
+    def compute(self, e, edot, xi=None, T: float | None = None):
+        """(u, f, f_star, e_chi_new, saturated) without changing the state. ``T``: the step
+        since the previous sample when it is not one sample period (skipped stale samples)."""
+        a, b, den, dt = self._a, self._b, self._den, self.T
+        if T is not None and T != self.T:
+            dt = T
+            a = (self.kd + self.kchi * dt) / (self.lam + dt)
+            b = (self.kchi * self.lam - self.kd) / (self.lam + dt)
+            den = self.kd + self.kchi * dt
         sigma = e + self.lam * edot
-        f_star = self._a * sigma + self._b * self.e_chi
+        f_star = a * sigma + b * self.e_chi
         v = f_star if xi is None else f_star + xi
         u = np.minimum(np.maximum(v, self._negU), self.U)  # == U sat(v/U), exact when unsaturated
         f = u if xi is None else u - xi
-        e_chi = (self.kd * self.e_chi + self.T * f) / self._den
+        e_chi = (self.kd * self.e_chi + dt * f) / den
         return u, f, f_star, e_chi, u != v  # clipped <=> |v| > U
 
     def commit(self, f, f_star, e_chi, saturated) -> None:
@@ -318,13 +325,15 @@ class AACompensator:
         """phi at sample index i (0 .. window_samples-1) within a window, shape (beta,)."""
         if self._table is not None:
             return self._table[i]
-        return chebyshev.chebvander(self.tau(i), self.beta - 1)
+        return chebyshev.chebvander(self.tau(i), self.beta - 1)[0]  # chebvander makes x 1-d
 
-    def compute(self, de: np.ndarray, frozen: np.ndarray | None = None):
-        """(W_new, xi_hat_new, new_window) without changing the state."""
-        i = self.n_step % self.window_samples
+    def compute(self, de: np.ndarray, frozen: np.ndarray | None = None, gap: int = 1):
+        """(W_new, xi_hat_new, new_window) without changing the state. ``gap``: samples since
+        the previous step (more than 1 when a real-time controller skipped stale samples)."""
+        n = self.n_step + gap - 1          # this sample's index since reset
+        i = n % self.window_samples
         W = self.W
-        new_window = i == 0 and self.n_step > 0
+        new_window = n > 0 and n // self.window_samples != (n - gap) // self.window_samples
         if new_window:
             if self.rewindow == 'reset':
                 W = np.zeros_like(W)
@@ -333,7 +342,7 @@ class AACompensator:
                 W[0] = self.xi_hat
         phi = self.basis(i)
         if self._decay != 1.0:
-            W = W * self._decay
+            W = W * (self._decay if gap == 1 else self._decay ** gap)
         inc = phi[:, None] * (de * self._qinv)[None, :]
         if frozen is not None and self.freeze_on_saturation and frozen.any():
             inc[:, frozen] = 0.0
@@ -342,14 +351,14 @@ class AACompensator:
             np.clip(W, -self.w_max, self.w_max, out=W)
         return W, phi @ W, new_window
 
-    def commit(self, W, xi_hat, new_window) -> None:
+    def commit(self, W, xi_hat, new_window, gap: int = 1) -> None:
         self.W, self.xi_hat = W, xi_hat
         self.windows += int(new_window)
-        self.n_step += 1
+        self.n_step += gap
 
-    def step(self, de: np.ndarray, frozen: np.ndarray | None = None) -> np.ndarray:
-        out = self.compute(de, frozen)
-        self.commit(*out)
+    def step(self, de: np.ndarray, frozen: np.ndarray | None = None, gap: int = 1) -> np.ndarray:
+        out = self.compute(de, frozen, gap)
+        self.commit(*out, gap)
         return out[1]
 
 
@@ -578,8 +587,14 @@ class ModalController:
         self.stability_warning = check_stability(self.model, self.model, new, self.T)
 
     # ---------------------------------------------------------------- step
-    def step(self, v_s) -> np.ndarray:
-        """One sample: v_s (N_s,) -> v_a (N_a,). Pending parameter changes apply first."""
+    def step(self, v_s, gap: int = 1) -> np.ndarray:
+        """One sample: v_s (N_s,) -> v_a (N_a,). Pending parameter changes apply first.
+
+        ``gap``: sample periods since the previous step, 1 in lockstep and in the
+        simulation; more when a real-time controller skipped stale samples, so the
+        differences span the time that really passed (backward difference over gap T,
+        the proxy's implicit-Euler step of gap T, the compensator's basis gap samples on).
+        """
         v_s = np.asarray(v_s, dtype=float)
         if v_s.shape != (self.n_sensors,):
             raise ValueError(f'sensor vector has shape {v_s.shape}, expected ({self.n_sensors},)')
@@ -589,10 +604,14 @@ class ModalController:
         if self._pending is not None:
             self._apply_pending()
         c, T = self._cfg, self.T
+        gap = 1 if self._e_prev is None else max(1, int(gap))
+        if gap != 1:
+            T = gap * T
         e = -(self._pinv_alpha @ v_s)  # e = q_d - q_hat, q_d = 0
         de = self._zeros if self._e_prev is None else e - self._e_prev
         if c.filter_a:
-            edot = c.filter_a * self._edot + (1.0 - c.filter_a) * (de / T)
+            a = c.filter_a if gap == 1 else c.filter_a ** gap
+            edot = a * self._edot + (1.0 - a) * (de / T)
             de = T * edot
         else:
             edot = de / T
@@ -608,9 +627,10 @@ class ModalController:
             aac_out = None
             xi = None
             if c.aac_enabled:
-                aac_out = self.aac.compute(de, self.psmc.saturated)
+                aac_out = self.aac.compute(de, self.psmc.saturated, gap)
                 xi = aac_out[1]
-            u_s, f, f_star, e_chi, sat = self.psmc.compute(e, edot, xi if c.inside else None)
+            u_s, f, f_star, e_chi, sat = self.psmc.compute(e, edot, xi if c.inside else None,
+                                                           None if gap == 1 else T)
             u = u_s if (c.inside or xi is None) else xi + u_s
             diag = np.array([e_chi, f, self._zeros if xi is None else xi, sat, u], dtype=float)
             commit = (f, f_star, e_chi, sat, aac_out)
@@ -623,7 +643,7 @@ class ModalController:
         if commit is not None:
             self.psmc.commit(*commit[:4])
             if commit[4] is not None:
-                self.aac.commit(*commit[4])
+                self.aac.commit(*commit[4], gap)
         self._e_prev = e
         self._edot = edot
         self._diag = diag

@@ -2,6 +2,7 @@
 import math
 
 import numpy as np
+from numpy.polynomial import chebyshev
 import pytest
 
 from smartbeam_ros.controllers import (CONTROLLER_PARAMS, CONTROLLER_TYPES, AACompensator,
@@ -422,3 +423,46 @@ def test_param_table_is_documented():
     assert CONTROLLER_PARAMS['psmc.lambda_convention'].default == 'time_constant'
     assert CONTROLLER_PARAMS['psmc_aac.compensator_placement'].default == 'outside'
     assert CONTROLLER_PARAMS['actuation.voltage_limit_enabled'].default is False
+
+
+def test_a_step_after_skipped_samples_differences_over_the_time_that_passed():
+    """A real-time controller that skips stale samples steps with gap > 1: the backward
+    difference spans gap T, as the PD written here computes it, and PSMC in its linear region
+    equals that PD; the compensator's basis is where an unskipped run's would be."""
+    from smartbeam_ros.model import BeamModel
+    model = BeamModel()
+    T = 1e-3
+    rng = np.random.default_rng(3)
+    pinv = np.linalg.pinv(model.alpha)
+    pinv_mu = np.linalg.pinv(model.mu)
+    for kind in ('pd', 'psmc_aac'):
+        params = {'controller_type': kind, 'psmc.u': [1e12], 'aac.enabled': False}
+        c = ModalController(model, params, T)
+        e_prev = None
+        for i, gap in enumerate((1, 1, 3, 1, 2, 5, 1)):
+            v_s = rng.normal(size=2) * 10.0 if i else np.zeros(2)   # from rest, as a run starts
+            v_a = c.step(v_s, gap)
+            e = -(pinv @ v_s)
+            edot = np.zeros(2) if e_prev is None else (e - e_prev) / ((1 if e_prev is None else gap) * T)
+            np.testing.assert_allclose(v_a, pinv_mu @ (400.0 * e + 100.0 * edot), rtol=1e-9, atol=1e-9)
+            e_prev = e
+    aac = AACompensator(2, T, horizon=0.01)          # 10-sample windows
+    plain = AACompensator(2, T, horizon=0.01)
+    de = np.array([1e-3, -2e-3])
+    for gap in (1, 4, 3, 5, 2):                       # crosses window boundaries inside gaps
+        for _ in range(gap - 1):
+            plain.step(np.zeros(2))
+        a, b = aac.step(de, gap=gap), plain.step(de)
+        assert aac.n_step == plain.n_step and aac.windows == plain.windows
+        np.testing.assert_array_equal(a, b)
+
+
+def test_the_compensator_basis_beyond_the_table():
+    """A horizon longer than the tabulated basis (200,000 samples) evaluates phi per step with
+    the same numbers as the table (the first landing failed at sample 0 there)."""
+    long = AACompensator(2, 1e-3, horizon=300.0)
+    short = AACompensator(2, 1e-3, horizon=300.0)
+    short._table = chebyshev.chebvander(short.tau(np.arange(10)), short.beta - 1)
+    for i in range(10):
+        np.testing.assert_allclose(long.basis(i), short.basis(i), rtol=0, atol=1e-15)
+    assert long.basis(3).shape == (15,)

@@ -210,6 +210,10 @@ def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
         controller.popen.wait()
         wait_progress(lines, 2500)
         graph.start('controller_node', args, 'controller_node_2')
+        # an event, not a time: the plant hears the new controller
+        deadline = time.monotonic() + 60
+        while 'commands are back' not in open(plant.log_path).read() and time.monotonic() < deadline:
+            time.sleep(0.1)
         plant.popen.wait(timeout=60)
         recorder = next(p for p in graph.procs if p.name == RECORDER_NODE)
         recorder.popen.wait(timeout=30)
@@ -224,10 +228,11 @@ def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
     assert stats['realtime']['deadline_misses'] >= 100  # the killed controller's gap
     reader = BagReader(str(tmp_path / 'bag'))
     assert not reader.truncated
-    _, va = reader.arrays(topics.ACTUATOR)
+    act = reader.tagged([topics.ACTUATOR])[topics.ACTUATOR]
     _, state = reader.arrays(topics.MODAL_STATE)
     assert state.shape[0] == 8000
-    assert va.shape[0] > 1600  # both controllers' commands are in the bag
+    # both controllers' commands are in the bag: before the kill and after the restart
+    assert act.k.min() < 1500 and act.k.max() > 2500 and len(act.k) > 1500
     from rosbags.rosbag2 import Reader
     with Reader(str(tmp_path / 'bag')) as r:
         assert r.message_count == sum(reader_counts(reader).values())

@@ -192,7 +192,7 @@ def test_emergency_stop_from_the_command_line_zeroes_and_ends_the_run(tmp_path, 
     stops = [json.loads(_string(d)) for _, d, _, _ in reader.messages([topics.EMERGENCY_STOP])]
     assert stops and stops[0]['reason'] == 'hand on the beam'
     log = open(os.path.join(str(tmp_path), 'controller_node.log')).read()
-    assert 'emergency stop from /smartbeam_estop' in log and 'commanding zero' in log
+    assert 'emergency stop from' in log and 'hand on the beam; commanding zero' in log
 
 
 def _string(data):
@@ -316,3 +316,74 @@ def test_unquoted_off_is_refused_with_the_hint_everywhere(tmp_path, ros_domain):
     p = subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli', 'simulate', '-p', "controller_type:='off'",
                         '--duration', '0.1', '--json'], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr and json.loads(p.stdout)['controller'] == 'off'
+
+
+# ------------------------------------------------------------------ a flood in real time
+def _flooder(domain, seconds, rate_hz=2000.0):
+    """A foreign node flooding the three input topics with bad and plausible messages."""
+    code = f'''
+import math, os, time, rclpy
+from std_msgs.msg import Float64MultiArray
+from smartbeam_ros.msgs import make_array
+from smartbeam_ros.qos import data_qos
+rclpy.init(domain_id={domain})
+node = rclpy.create_node('rogue')
+pubs = [node.create_publisher(Float64MultiArray, t, data_qos(1000))
+        for t in ('/beam/actuator_voltage', '/beam/disturbance', '/beam/sensor_voltage')]
+junk = [Float64MultiArray(data=[math.nan, 1.0]), Float64MultiArray(data=[math.inf]),
+        Float64MultiArray(data=[]), Float64MultiArray(data=[1.0, 2.0, 3.0]),
+        make_array([77.0, -77.0], [('x', 2, 2), ('k=0 run=x', 1, 1)])]
+period, end, i = 1.0 / {rate_hz}, time.monotonic() + {seconds}, 0
+while time.monotonic() < end:
+    for p in pubs:
+        p.publish(junk[i % len(junk)])
+    i += 1
+    time.sleep(period)
+node.destroy_node()
+rclpy.try_shutdown()
+'''
+    return subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+
+def _realtime(tmp_path, name, domain, flood=False):
+    from ros_helpers import start_graph
+    cfg = build_run_config('pd', 'sine', duration=4.0, mode='realtime')
+    extra = {'controller_node': {'qos_depth': 10000, 'realtime_priority': 20},
+             'disturbance_node': {'trigger': 'timer', 'publish_rate': 1000.0, 'qos_depth': 10000},
+             'plant_node': {'wait_for_recorder': True, 'progress_interval': 0.1, 'qos_depth': 10000,
+                            'realtime_priority': 20, 'max_command_age': 2},
+             'recorder_node': {'output': str(tmp_path / name), 'qos_depth': 10000}}
+    (tmp_path / name).parent.mkdir(exist_ok=True)
+    graph, plant, lines, _ = start_graph(cfg, tmp_path / f'{name}_logs' if False else tmp_path, domain, extra)
+    flooder = None
+    try:
+        if flood:
+            flooder = _flooder(domain, 60.0)
+        plant.popen.wait(timeout=120)
+        next(p for p in graph.procs if p.name == 'recorder_node').popen.wait(timeout=60)
+    finally:
+        if flooder is not None:
+            flooder.kill()
+            flooder.wait()
+        graph.stop()
+    stats = json.loads(next(line for line in lines if line.startswith('stats '))[6:])
+    return stats, BagReader(str(tmp_path / name))
+
+
+def test_a_flood_of_foreign_and_bad_messages_changes_nothing_applied(tmp_path, ros_domain):
+    """2 kHz per input topic of NaN, inf, empty, wrong-length and plausible foreign messages
+    during a real-time run: nothing bad or foreign is applied, no command older than
+    max_command_age = 2 samples is applied, the foreign source is named, and the deadline
+    misses stay close to a clean run's in the same test (the first landing: 91.5 % misses)."""
+    clean, _ = _realtime(tmp_path, 'clean', ros_domain)
+    flooded, reader = _realtime(tmp_path, 'flooded', ros_domain, flood=True)
+    assert clean['state'] == flooded['state'] == 'done'
+    rt = flooded['realtime']
+    assert rt['max_applied_age'] <= 2
+    assert flooded['inputs']['/beam/actuator_voltage']['foreign'].get('/rogue', 0) > 1000
+    assert flooded['inputs']['/beam/disturbance']['foreign'].get('/rogue', 0) > 1000
+    applied = reader.tagged([topics.APPLIED])[topics.APPLIED].data
+    assert np.all(np.abs(applied) < 77.0) and np.all(np.isfinite(applied))   # the PD run stays near 25 V
+    # against the clean run of the same test; the benchmark measures it without the margin
+    # a loaded test machine needs
+    assert rt['deadline_miss_fraction'] <= clean['realtime']['deadline_miss_fraction'] + 0.10, (clean, rt)

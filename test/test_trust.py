@@ -149,7 +149,8 @@ def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_doma
     assert certain >= 150  # the gap and the late ones, as designed
     assert certain <= rt['deadline_misses'] <= certain + maybe + 1, (rt, certain, maybe)
     assert 45 <= rt['commands_late'] <= 50 + maybe + 5, rt
-    assert rt['commands_received'] >= len(sent) - 100
+    # every command sent was either accepted or refused as late: none lost, none applied twice
+    assert abs(rt['commands_received'] + rt['commands_late'] - (len(sent) + 50)) <= 5, (rt, len(sent))
     # latency: the plant's median against the tester's (publication to answer), same clock
     mine = np.array([(sent[k] - sensor_at[k]) / 1e3 for k in sent])
     assert rt['latency_us_p50'] >= np.percentile(mine, 50) * 0.5

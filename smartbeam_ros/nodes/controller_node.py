@@ -157,8 +157,10 @@ class ControllerNode:
         if self.stopped:
             v_a = np.zeros(self.Na)
         else:
+            # Skipped stale samples: the differences span the time that really passed.
+            gap = k - self.last[0] if self.last is not None and self.last[1] == run and k > self.last[0] else 1
             try:
-                v_a = self.controller.step(v_s)
+                v_a = self.controller.step(v_s, gap)
             except ValueError as exc:
                 # An unstable loop overflowing: command zero rather than NaN or
                 # nothing (in lockstep the plant waits for an answer).

@@ -129,6 +129,7 @@ class PlantNode:
         self.h_hold = 0.0
         self.h_missing = 0
         self.stale_ticks = 0
+        self.max_applied_age = 0          # samples: the oldest command ever applied
         self.last_cmd_ns = None
         self.watchdog_active = False
         self.watchdog_trips = 0
@@ -297,7 +298,7 @@ class PlantNode:
         if not self.lockstep:
             rt = self.rt.summary(self.k, self.rate)
             rt.update(watchdog_trips=self.watchdog_trips, stale_ticks=self.stale_ticks,
-                      disturbance_missing=self.h_missing)
+                      disturbance_missing=self.h_missing, max_applied_age=self.max_applied_age)
             body['realtime'] = rt
         if self._loop_started is not None:
             body['loop_wall_s'] = time.monotonic() - self._loop_started
@@ -484,6 +485,7 @@ class PlantNode:
         if self.k_hold < 0 or self.k - self.k_hold > self.rt.max_age:
             self.stale_ticks += 1
             return np.zeros(self.Na)
+        self.max_applied_age = max(self.max_applied_age, self.k - self.k_hold)
         return self.v_hold
 
     def close(self):

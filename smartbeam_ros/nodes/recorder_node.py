@@ -253,7 +253,7 @@ class RecorderNode:
             time.sleep(0.002)
         if self.final is not None:
             self._drain(executor)
-        elif STOP_REASON and not self.problems:
+        elif STOP_REASON and not self.problems and self.run is not None:
             self.problems.append(f'recording {STOP_REASON[0]} before the plant announced the end of '
                                  'its run')
 
@@ -293,7 +293,10 @@ class RecorderNode:
             return
         self.closed = True
         record = self._recording_record()
-        if not record['complete']:
+        if self.run is None and self.final is None and not self.problems:
+            # Stopped before any run began: an empty bag, nothing incomplete about it.
+            record['problems'] = ['no run was recorded (stopped before the plant started one)']
+        elif not record['complete']:
             self.exit_code = 1
             for line in record['problems']:
                 self.node.get_logger().error(f'recording incomplete: {line}')
