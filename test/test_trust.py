@@ -149,8 +149,12 @@ def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_doma
     assert certain >= 150  # the gap and the late ones, as designed
     assert certain <= rt['deadline_misses'] <= certain + maybe + 1, (rt, certain, maybe)
     assert 45 <= rt['commands_late'] <= 50 + maybe + 5, rt
-    # every command sent was either accepted or refused as late: none lost, none applied twice
-    assert abs(rt['commands_received'] + rt['commands_late'] - (len(sent) + 50)) <= 5, (rt, len(sent))
+    # every command sent was accepted, or refused as late or as older than one already taken
+    # (a late one overtaken by the next prompt answer): none lost, none applied twice
+    stats = json.loads(next(line for line in out.splitlines() if line.startswith('stats '))[6:])
+    refused = stats['inputs']['/beam/actuator_voltage']['refused']
+    assert rt['commands_received'] + refused.get('late', 0) + refused.get('out of order', 0) == len(sent) + 50, \
+        (rt, refused, len(sent))
     # latency: the plant's median against the tester's (publication to answer), same clock
     mine = np.array([(sent[k] - sensor_at[k]) / 1e3 for k in sent])
     assert rt['latency_us_p50'] >= np.percentile(mine, 50) * 0.5
