@@ -124,6 +124,16 @@ def test_bag_package_sits_below_analysis_and_orchestration():
     assert not {k: v for k, v in bad.items() if v}
 
 
+def test_the_conformance_check_meets_the_nodes_only_from_outside():
+    # It plays controller and disturbance against a plant executable, as a DAQ driver would meet
+    # them: through topics, never through the nodes' code, and it runs no experiment.
+    banned = {'nodes', 'experiment', 'graph', 'recordings', 'study', 'bench', 'cli'}
+    bad = sorted(m for m in project_parts(GRAPH['conformance']) if top(m) in banned)
+    assert not bad, bad
+    allowed = CORE | ROS_FREE_SUPPORT | {'msgs', 'qos'}
+    assert {top(m) for m in project_parts(GRAPH['conformance'])} <= allowed
+
+
 def test_only_the_application_layer_orchestrates_runs():
     # graph.Graph starts node processes and simulation.simulate runs the loop:
     # only experiment decides what a run is and runs it.

@@ -1,4 +1,5 @@
-"""The `smartbeam` command: model, simulate, analyze, run, bench, study, replay, reindex.
+"""The `smartbeam` command: model, simulate, analyze, run, bench, study, replay, reindex,
+estop, conformance.
 
 Each subcommand lives in its own module of this package with
 ``register(subparsers)``; this file only dispatches and turns expected failures
@@ -19,7 +20,7 @@ from ..params import ConfigError
 
 # One module per command, each with register(subparsers), in help order.
 SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay',
-                      'reindex', 'estop')
+                      'reindex', 'estop', 'conformance')
 
 
 class OneLineParser(argparse.ArgumentParser):
