@@ -42,6 +42,7 @@ import shutil
 import signal
 import subprocess
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 
@@ -227,7 +228,8 @@ class Session:
         self.log_path = ''
         self.exit_code: int | None = None
         self.exit_after_final_s: float | None = None
-        self.final_at: float | None = None
+        self.final_at: float | None = None        # monotonic: the final status arrived
+        self.exited_at: float | None = None       # monotonic: the process exited
         self.latched_seen: bool | None = None
         self.qos: dict = {}
         self.n_act: int | None = None
@@ -615,6 +617,11 @@ class Conformance:
         except OSError as exc:
             s.aborted = f'the plant could not be started ({exc.strerror or exc})'
             return s
+
+        def wait_exit(proc=s.proc):
+            proc.wait()
+            s.exited_at = time.monotonic()
+        threading.Thread(target=wait_exit, daemon=True).start()
         try:
             ok = p.spin_until(lambda: s.running is not None or s.final is not None
                               or s.proc.poll() is not None, START_WAIT_S)
@@ -630,11 +637,12 @@ class Conformance:
                 s.qos = p.offered_qos()
             drive(s)
             # the run's end: its final status, then the process exits
-            p.spin_until(lambda: s.final is not None or s.proc.poll() is not None, END_WAIT_S)
-            t_final = time.monotonic()
-            p.spin_until(lambda: s.proc.poll() is not None, EXIT_WAIT_S)
-            if s.proc.poll() is not None and s.final is not None:
-                s.exit_after_final_s = max(time.monotonic() - max(s.final_at or t_final, 0.0), 0.0)
+            p.spin_until(lambda: s.final is not None or s.exited_at is not None, END_WAIT_S)
+            if s.final_at is not None:
+                left = s.final_at + EXIT_WAIT_S - time.monotonic()
+                p.spin_until(lambda: s.exited_at is not None, max(left, 0.5))
+                if s.exited_at is not None:
+                    s.exit_after_final_s = max(s.exited_at - s.final_at, 0.0)
             p.spin_for(0.1)  # the last messages in flight
         finally:
             _stop_plant(s.proc)
@@ -1257,7 +1265,7 @@ def _check_exit(s: Session, mode: str):
         return pre
     if s.final is None or s.final.get('state') != 'done':
         return False, 'not evaluated: the run did not end done'
-    if s.exit_after_final_s is None:
+    if s.exit_after_final_s is None or s.exit_after_final_s > EXIT_WAIT_S:
         return False, f'still running {EXIT_WAIT_S:g} s after its final status (stopped with SIGINT)'
     if s.exit_code != 0:
         return False, f'exit code {s.exit_code} after a run that is done: {s.log_tail(2)}'
@@ -1287,7 +1295,7 @@ def _check_estop(s: Session, mode: str):
         problems.append(f'samples after the stop (k = {min(after)}..{max(after)}, steps {steps})')
     if not any(ESTOP_REASON in str(st.get('reason', '')) for st in s.stops):
         problems.append(f'the stop was not published on {topics.EMERGENCY_STOP}')
-    if s.exit_after_final_s is None:
+    if s.exit_after_final_s is None or s.exit_after_final_s > EXIT_WAIT_S:
         problems.append(f'the process still ran {EXIT_WAIT_S:g} s after its final status')
     if problems:
         return False, '; '.join(problems)
