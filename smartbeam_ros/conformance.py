@@ -286,6 +286,8 @@ class Session:
                          if k in final} or None}
         if self.aborted:
             out['aborted'] = self.aborted
+        if self.notes:
+            out['notes'] = {name: list(texts) for name, texts in self.notes.items()}
         if self.mode == 'realtime' and isinstance(final.get('realtime'), dict):
             out['realtime'] = final['realtime']
         if isinstance(final.get('inputs'), dict):
@@ -324,7 +326,7 @@ class Players:
         self.mode = mode
         self.lockstep = mode == 'lockstep'
         self._rclpy = rclpy
-        self._String, self._Array = String, Float64MultiArray
+        self._String = String
         self._latched = latched_qos
         qos = data_qos(0) if self.lockstep else data_qos(10_000)
         self.ctx = rclpy.Context()
