@@ -166,9 +166,9 @@ def node_parameters(cfg: RunConfig, out_dir: str, run_id: str, allow_unstable: b
     lockstep = cfg.mode == 'lockstep'
     run_config = cfg.to_dict('graph')
     run_config['run_id'] = run_id
-    # Real time must never block on a slow or dead subscriber: bounded queues, 10 s deep so
-    # the recorder may fall behind for a while without losing a sample.
-    qos_depth = 0 if lockstep else max(int(10 * cfg.sample_rate), 100)
+    # Real time must never block on a slow or dead subscriber: bounded queues (qos.realtime_depth).
+    from .qos import realtime_depth
+    qos_depth = 0 if lockstep else realtime_depth(cfg.sample_rate)
     # In real time the loop's two ends get SCHED_FIFO where the machine allows
     # it, so the recorder and the rest of the machine cannot delay a command.
     priority = 0 if lockstep else realtime_priority
@@ -232,6 +232,7 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     result = ExperimentResult(config=cfg, execution='graph', bag=out_dir, run_id=run_id)
     plant_p = cfg.plant
     step_limit = plant_p['step_timeout'] + _SLACK_S
+    start_limit = _START_ALLOWANCE_S + plant_p['start_timeout'] + plant_p['start_settle'] + _SLACK_S
     if timeout is None:
         timeout = (_START_ALLOWANCE_S + plant_p['start_timeout'] + _SLACK_S
                    + (n_steps * step_limit if lockstep else cfg.duration))
@@ -252,6 +253,11 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
             if dead:
                 result.errors.append(', '.join(sorted(p.name for p in dead)) + ' ended before the plant '
                                      'finished its run')
+                break
+            not_started = (state['progress_at'] is None and not ended
+                           and now - started > start_limit)
+            if not_started:
+                result.errors.append(f'the plant did not start its run within {start_limit:.0f} s')
                 break
             stalled = (lockstep and not ended and state['progress_at'] is not None
                        and now - state['progress_at'] > step_limit)

@@ -35,8 +35,9 @@ SAMPLE_RATE = ParamSpec('sample_rate', 1000.0, 'double', 'Sample rate of the loo
 # slow the lockstep loop down instead of losing samples; in real time nothing
 # may block, so a bounded keep-last queue is used there.
 QOS_DEPTH = ParamSpec('qos_depth', 0, 'int',
-                      'Data topics: 0 = reliable keep-all (lockstep: lossless back-pressure); '
-                      'N > 0 = reliable keep-last N (real time: publishing never blocks)',
+                      'Data topics: reliable keep-last N for N > 0 (real time: publishing never '
+                      'blocks); 0 = keep-all in lockstep (lossless back-pressure), and for the plant '
+                      'in real time keep-last 10 s of samples',
                       low=0, high=100000)
 
 # Real time on a loaded machine: the loop's two ends may run under SCHED_FIFO.

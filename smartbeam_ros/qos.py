@@ -22,6 +22,12 @@ def data_qos(depth: int = 0):
                       reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
 
 
+def realtime_depth(rate: float) -> int:
+    """Keep-last depth of the data topics in real time: 10 s of samples, so a subscriber (the
+    recorder) may fall behind for a while without losing one, and publishing never blocks."""
+    return max(int(10 * rate), 100)
+
+
 def latched_qos():
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
     return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,

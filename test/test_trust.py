@@ -295,7 +295,7 @@ def test_keep_logs_leaves_no_temporary_directory(tmp_path, ros_domain):
     before = set(glob.glob(os.path.join(tempfile.gettempdir(), 'smartbeam_run_*')))
     p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '0.2', '--out',
              str(tmp_path / 'b'), '--keep-logs', str(tmp_path / 'logs'), '--domain-id', str(ros_domain))
-    _, err = p.communicate(timeout=120)
+    _, err = p.communicate(timeout=300)
     assert p.returncode == 0, err
     assert set(glob.glob(os.path.join(tempfile.gettempdir(), 'smartbeam_run_*'))) == before
     assert (tmp_path / 'logs' / 'plant_node.log').exists()

@@ -43,7 +43,7 @@ import numpy as np
 from .. import topics
 from ..node_params import PLANT_NODE, node_table
 from ..params import ConfigError
-from ..qos import data_qos, latched_qos
+from ..qos import data_qos, latched_qos, realtime_depth
 from ..simulation import DiscretePlant, sample_time_ns
 from ..steps import LockstepInput, RealtimeLoopStats, Refused, StepError
 from .common import STOP_REASON, FastSpinner, apply_realtime_priority, run_node, running
@@ -95,7 +95,7 @@ class PlantNode:
         self.exit_code = 0
         self.done = False
         self.final: dict | None = None
-        qos = data_qos(p['qos_depth'])
+        qos = data_qos(p['qos_depth'] or (0 if self.lockstep else realtime_depth(self.rate)))
         self.sensor_pub = TaggedPublisher(node, topics.SENSOR,
                                           topics.layout(topics.SENSOR, n_sensors=self.Ns), qos)
         self.state_pub = TaggedPublisher(node, topics.MODAL_STATE,
@@ -167,7 +167,7 @@ class PlantNode:
             self.act.refuse(exc)
             return
         except StepError as exc:
-            self._finish('failed', str(exc))
+            self._safe_stop('failed', str(exc))
             return
         if self.lockstep:
             self._try_advance()
@@ -184,6 +184,8 @@ class PlantNode:
                     raise Refused(f'run {run!r} is not this run ({self.run!r})', 'other run')
                 if k < self.k:
                     raise Refused(f'h for sample {k} arrived after it (now {self.k})', 'late')
+                if k in self.h_values:
+                    raise Refused(f'h for sample {k} again (duplicate)', 'duplicate')
                 if k > self.k + _MAX_LOOKAHEAD:
                     raise Refused(f'h for sample {k} is too far ahead (now {self.k})', 'future')
                 self.h_values[k] = v[0]
@@ -193,7 +195,7 @@ class PlantNode:
             self.dist.refuse(exc)
             return
         except StepError as exc:
-            self._finish('failed', str(exc))
+            self._safe_stop('failed', str(exc))
             return
         if self.lockstep:
             self._try_advance()
@@ -261,7 +263,8 @@ class PlantNode:
         return {topics.ACTUATOR: self.act.summary(), topics.DISTURBANCE: self.dist.summary()}
 
     def _safe_stop(self, state: str, reason: str):
-        """Amplifier output to zero and the run ends (divergence, emergency stop, a stop signal)."""
+        """Amplifier output to zero and the run ends: every end but a completed run (divergence,
+        an emergency stop, a stop signal, a lost or foreign-shifted step, a silent peer)."""
         if self.done:
             return
         # The simulated beam stops here; a DAQ plant would write 0 V to its amplifier now.
@@ -368,7 +371,7 @@ class PlantNode:
             if not missing:
                 break
             if time.monotonic() > deadline:
-                self._finish('failed', 'graph not connected after '
+                self._safe_stop('failed', 'graph not connected after '
                              f'{self.p["start_timeout"]:g} s: waiting for ' + '; '.join(missing))
                 self._linger(executor)
                 return
@@ -387,7 +390,8 @@ class PlantNode:
         start_mono = time.monotonic_ns() + (0 if self.lockstep else int(_RT_START_DELAY_S * 1e9))
         t0_wall = time.time_ns() + (start_mono - time.monotonic_ns())
         self._t0_ns = start_mono
-        self._status('running', t0_wall_ns=t0_wall, start_wall_ns=time.time_ns())
+        self._status('running', t0_wall_ns=t0_wall, start_wall_ns=time.time_ns(), modes=self.N,
+                     sensors=self.Ns, actuators=self.Na)
         self._loop_started = time.monotonic()
         self.node.get_logger().info(f'graph connected; running {self.p["mode"]} at {self.rate:g} Hz'
                                     + (f' for {self.n_steps} steps' if self.n_steps else ''))
@@ -410,7 +414,7 @@ class PlantNode:
         for inp in (self.act, self.dist):
             inp.poll()
             if inp.conflict:
-                self._finish('failed', inp.conflict)
+                self._safe_stop('failed', inp.conflict)
                 return False
         return True
 
@@ -427,7 +431,7 @@ class PlantNode:
                     who.append(f'{self.p["peers.controller"]} (no {topics.ACTUATOR})')
                 if self.k not in self.dist_steps.values:
                     who.append(f'{self.p["peers.disturbance"]} (no {topics.DISTURBANCE})')
-                self._finish('failed', f'step {self.k}: no answer from {" and ".join(who)} '
+                self._safe_stop('failed', f'step {self.k}: no answer from {" and ".join(who)} '
                                        f'within step_timeout = {self.p["step_timeout"]:g} s')
 
     def _spin_realtime(self, executor, start_ns: int):
