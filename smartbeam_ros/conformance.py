@@ -1190,8 +1190,11 @@ def _refused_count(s: Session, topic: str, foreign: bool) -> int | None:
     if not isinstance(inputs, dict) or not isinstance(inputs.get(topic), dict):
         return None
     acct = inputs[topic]
+    # Messages of a publisher discovery had not named yet are held, never applied: not applied
+    # is what the check is about, whichever of the two accounts holds them.
+    unresolved = acct.get('unresolved') if isinstance(acct.get('unresolved'), int) else 0
     if foreign:
-        return int(sum(v for v in (acct.get('foreign') or {}).values() if isinstance(v, int)))
+        return unresolved + int(sum(v for v in (acct.get('foreign') or {}).values() if isinstance(v, int)))
     return int(sum(v for v in (acct.get('refused') or {}).values() if isinstance(v, int)))
 
 

@@ -22,7 +22,7 @@ import yaml
 from . import __version__
 from .locations import preset_file, preset_names
 from .node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, known_names, run_nodes
-from .params import ConfigError, load_param_file, load_param_files, resolve
+from .params import ConfigError, load_param_file, load_param_files, resolve, yaml_load
 
 CONTROLLER_PRESET_PREFIX = 'controller_'
 DISTURBANCE_PRESET_PREFIX = 'disturbance_'
@@ -50,6 +50,17 @@ class _NoAliasDumper(yaml.SafeDumper):
     # rcl's YAML parser rejects anchors/aliases, which shared default lists would produce.
     def ignore_aliases(self, data):
         return True
+
+
+def _str(dumper, value: str):
+    # A string that rcl's YAML 1.2 reading would take for a number or a bool ('27290e32',
+    # '1e5', 'off') is written quoted, so every node reads back the string it was given.
+    plain = yaml_load(value) if value.strip() == value and value else value
+    style = "'" if not isinstance(plain, str) or plain != value else None
+    return dumper.represent_scalar('tag:yaml.org,2002:str', value, style=style)
+
+
+_NoAliasDumper.add_representer(str, _str)
 
 
 @dataclass

@@ -60,9 +60,9 @@ _TAG = re.compile(r'^k=(\d+) run=([0-9A-Za-z_-]*)$')
 
 
 def new_run_id() -> str:
-    """A fresh run id (8 hex digits)."""
+    """A fresh run id: 'r' and 8 hex digits (never a string a YAML reader takes for a number)."""
     import secrets
-    return secrets.token_hex(4)
+    return 'r' + secrets.token_hex(4)
 
 
 def sample_label(k: int, run: str) -> str:
