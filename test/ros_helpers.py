@@ -43,3 +43,47 @@ def wait_node(tester, name, proc, timeout=30.0):
     ok = spin_until(tester, lambda: name in tester.get_node_names() or proc.popen.poll() is not None,
                     timeout)
     assert ok and proc.popen.poll() is None, proc.text()[-800:]
+
+
+def tagged(data, k, run, label='x'):
+    """A Float64MultiArray carrying ``data`` and the sample tag of sample k of run ``run``."""
+    from smartbeam_ros.msgs import make_array
+    from smartbeam_ros.topics import sample_label
+    return make_array(data, [(label, len(data), len(data)), (sample_label(k, run), 1, 1)])
+
+
+def tag_of(msg):
+    """(k, run) of a received Float64MultiArray's sample tag, or None."""
+    from smartbeam_ros.topics import parse_sample_label
+    return parse_sample_label(msg.layout.dim[-1].label) if msg.layout.dim else None
+
+
+LOCKSTEP = {'controller_node': {'use_sim_time': True}, 'disturbance_node': {'use_sim_time': True},
+            'plant_node': {'wait_for_recorder': True, 'progress_interval': 0.05},
+            'recorder_node': {'use_sim_time': True}}
+
+
+def start_graph(cfg, tmp_path, domain, extra):
+    params = str(tmp_path / 'params.yaml')
+    cfg.write_node_params(params, extra)
+    from smartbeam_ros.graph import Graph
+    graph = Graph(ros_env(domain), str(tmp_path))
+    args = ['--ros-args', '--params-file', params]
+    lines = []
+    graph.start('recorder_node', args, 'recorder_node')
+    graph.start('controller_node', args, 'controller_node')
+    graph.start('disturbance_node', args, 'disturbance_node')
+    plant = graph.start('plant_node', args, 'plant_node', on_line=lines.append)
+    return graph, plant, lines, args
+
+
+def wait_progress(lines, k, timeout=60.0):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in list(lines):
+            if line.startswith('progress ') and int(line.split()[1].split('/')[0]) >= k:
+                return
+        time.sleep(0.05)
+    raise AssertionError(f'plant did not reach step {k}: {lines[-3:]}')
+
+

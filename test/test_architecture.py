@@ -20,7 +20,8 @@ PKG = 'smartbeam_ros'
 CORE = {'params', 'model', 'controllers', 'disturbance', 'metrics', 'simulation', 'topics',
         'analysis', 'plots'}
 # ROS-free support the core and everything above may use.
-ROS_FREE_SUPPORT = {'formatting', 'outputs', 'node_params', 'runconfig', 'locations', 'docs_params'}
+ROS_FREE_SUPPORT = {'formatting', 'outputs', 'node_params', 'runconfig', 'locations', 'docs_params',
+                    'steps', 'completeness'}
 ROS_PACKAGES = {'rclpy', 'std_msgs', 'rosgraph_msgs', 'rcl_interfaces', 'builtin_interfaces',
                 'lifecycle_msgs', 'rosidl_runtime_py', 'rpyutils', 'ament_index_python', 'mcap',
                 'mcap_ros2'}
@@ -99,7 +100,7 @@ def test_core_and_support_modules_import_no_ros_and_nothing_above_them(name):
     assert not above, f'{name} imports {sorted(above)}'
     if name in CORE:
         support = {m for m in project_parts(imported) if top(m) not in CORE}
-        allowed = {'formatting', 'outputs'}
+        allowed = {'formatting', 'outputs', 'completeness'}
         assert support <= allowed, f'core module {name} imports {sorted(support - allowed)}'
 
 
@@ -121,6 +122,16 @@ def test_bag_package_sits_below_analysis_and_orchestration():
     bad = {name: sorted(m for m in project_parts(imp) if top(m) in above)
            for name, imp in GRAPH.items() if top(name) == 'bag'}
     assert not {k: v for k, v in bad.items() if v}
+
+
+def test_the_conformance_check_meets_the_nodes_only_from_outside():
+    # It plays controller and disturbance against a plant executable, as a DAQ driver would meet
+    # them: through topics, never through the nodes' code, and it runs no experiment.
+    banned = {'nodes', 'experiment', 'graph', 'recordings', 'study', 'bench', 'cli'}
+    bad = sorted(m for m in project_parts(GRAPH['conformance']) if top(m) in banned)
+    assert not bad, bad
+    allowed = CORE | ROS_FREE_SUPPORT | {'msgs', 'qos'}
+    assert {top(m) for m in project_parts(GRAPH['conformance'])} <= allowed
 
 
 def test_only_the_application_layer_orchestrates_runs():

@@ -16,9 +16,10 @@ import pytest
 from smartbeam_ros import topics
 from smartbeam_ros.bag import BagReader
 from smartbeam_ros.experiment import run_graph, simulate_config
-from smartbeam_ros.graph import Graph, ros_env
 from smartbeam_ros.node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE
 from smartbeam_ros.runconfig import build_run_config
+
+from ros_helpers import start_graph, wait_progress
 
 CASES = [(c, d) for c in ('off', 'pd', 'psmc_aac') for d in ('impulse', 'sine')]
 
@@ -81,8 +82,9 @@ def test_smartbeam_run_cli_records_complete_bag(tmp_path, ros_domain):
     assert len(report['metrics']['q_rms']) == 2
     reader = BagReader(str(out))
     assert not reader.truncated
-    for topic in topics.RECORDED_TOPICS:
+    for topic in topics.PER_SAMPLE_TOPICS:
         assert reader.arrays(topic)[1].shape[0] == 300
+    assert report['complete'] is True and report['problems'] == []
     assert _node_pids(ros_domain) == []
     # An existing output is refused, never mixed.
     p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '0.1',
@@ -117,27 +119,54 @@ def test_smartbeam_run_ctrl_c_stops_every_process(tmp_path, ros_domain):
             os.kill(pid, signal.SIGKILL)
 
 
-def _start_graph(cfg, tmp_path, domain, extra):
-    params = str(tmp_path / 'params.yaml')
-    cfg.write_node_params(params, extra)
-    graph = Graph(ros_env(domain), str(tmp_path))
-    args = ['--ros-args', '--params-file', params]
-    lines = []
-    graph.start('recorder_node', args, RECORDER_NODE)
-    graph.start('controller_node', args, CONTROLLER_NODE)
-    graph.start('disturbance_node', args, DISTURBANCE_NODE)
-    plant = graph.start('plant_node', args, PLANT_NODE, on_line=lines.append)
-    return graph, plant, lines, args
+def _tree(path):
+    return {name: open(os.path.join(path, name), 'rb').read() for name in sorted(os.listdir(path))}
 
 
-def _wait_progress(lines, k, timeout=60.0):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        for line in list(lines):
-            if line.startswith('progress ') and int(line.split()[1].split('/')[0]) >= k:
-                return
-        time.sleep(0.05)
-    raise AssertionError(f'plant did not reach step {k}: {lines[-3:]}')
+def test_smartbeam_run_overwrite_replaces_only_when_the_run_is_complete(tmp_path, ros_domain):
+    out = tmp_path / 'bag'
+    p = subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli', 'simulate', '--controller', 'off',
+                        '--disturbance', 'sine', '--duration', '0.2', '--out', str(out)],
+                       capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0, p.stderr
+    # A bag of the same kind is replaced by a complete graph run.
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '0.3',
+             '--out', str(out), '--overwrite', '--domain-id', str(ros_domain))
+    _, stderr = p.communicate(timeout=120)
+    assert p.returncode == 0, stderr
+    reader = BagReader(str(out))
+    assert reader.metadata['source'] == 'graph' and not reader.truncated
+    assert reader.arrays(topics.MODAL_STATE)[1].shape[0] == 300
+    assert [e for e in os.listdir(tmp_path) if e.startswith('.smartbeam-staging')] == []
+    before = _tree(out)
+    # A run that does not complete (Ctrl-C) leaves it byte-identical and says where its bag is.
+    p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '120',
+             '--out', str(out), '--overwrite', '--domain-id', str(ros_domain))
+    try:
+        deadline = time.monotonic() + 60
+        while len(_node_pids(ros_domain)) < 4 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        staged = []
+        while not staged and time.monotonic() < deadline:
+            staged = [e for e in os.listdir(tmp_path) if e.startswith('.smartbeam-staging')]
+            time.sleep(0.2)
+        partial = tmp_path / staged[0] / 'bag'
+        while not (partial / 'bag_0.mcap').exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(2.0)
+        p.send_signal(signal.SIGINT)
+        _, stderr = p.communicate(timeout=60)
+        assert p.returncode != 0
+        assert _node_pids(ros_domain) == []
+    finally:
+        if p.poll() is None:
+            p.kill()
+        for pid in _node_pids(ros_domain):
+            os.kill(pid, signal.SIGKILL)
+    assert _tree(out) == before
+    assert f'the partial bag is kept in {partial}; {out} is unchanged' in stderr
+    assert 'Traceback' not in stderr
+    assert BagReader(str(partial)).arrays(topics.MODAL_STATE)[1].shape[0] > 0
 
 
 def test_lockstep_reports_a_node_that_stops_answering(tmp_path, ros_domain):
@@ -146,9 +175,9 @@ def test_lockstep_reports_a_node_that_stops_answering(tmp_path, ros_domain):
                 PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.1,
                              'step_timeout': 1.0},
                 RECORDER_NODE: {'use_sim_time': True, 'output': str(tmp_path / 'bag')}}
-    graph, plant, lines, _ = _start_graph(cfg, tmp_path, ros_domain, lockstep)
+    graph, plant, lines, _ = start_graph(cfg, tmp_path, ros_domain, lockstep)
     try:
-        _wait_progress(lines, 200)
+        wait_progress(lines, 200)
         controller = next(p for p in graph.procs if p.name == CONTROLLER_NODE)
         controller.popen.kill()
         start = time.monotonic()
@@ -173,14 +202,18 @@ def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
                 PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.1,
                              'watchdog_timeout': 0.05, 'qos_depth': 1000},
                 RECORDER_NODE: {'output': str(tmp_path / 'bag'), 'qos_depth': 1000}}
-    graph, plant, lines, args = _start_graph(cfg, tmp_path, ros_domain, realtime)
+    graph, plant, lines, args = start_graph(cfg, tmp_path, ros_domain, realtime)
     try:
-        _wait_progress(lines, 1500)
+        wait_progress(lines, 1500)
         controller = next(p for p in graph.procs if p.name == CONTROLLER_NODE)
         controller.popen.kill()
         controller.popen.wait()
-        _wait_progress(lines, 2500)
+        wait_progress(lines, 2500)
         graph.start('controller_node', args, 'controller_node_2')
+        # an event, not a time: the plant hears the new controller
+        deadline = time.monotonic() + 60
+        while 'commands are back' not in open(plant.log_path).read() and time.monotonic() < deadline:
+            time.sleep(0.1)
         plant.popen.wait(timeout=60)
         recorder = next(p for p in graph.procs if p.name == RECORDER_NODE)
         recorder.popen.wait(timeout=30)
@@ -195,17 +228,18 @@ def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
     assert stats['realtime']['deadline_misses'] >= 100  # the killed controller's gap
     reader = BagReader(str(tmp_path / 'bag'))
     assert not reader.truncated
-    _, va = reader.arrays(topics.ACTUATOR)
+    act = reader.tagged([topics.ACTUATOR])[topics.ACTUATOR]
     _, state = reader.arrays(topics.MODAL_STATE)
     assert state.shape[0] == 8000
-    assert va.shape[0] > 1600  # both controllers' commands are in the bag
+    # both controllers' commands are in the bag: before the kill and after the restart
+    assert act.k.min() < 1500 and act.k.max() > 2500 and len(act.k) > 1500
     from rosbags.rosbag2 import Reader
     with Reader(str(tmp_path / 'bag')) as r:
         assert r.message_count == sum(reader_counts(reader).values())
 
 
 def reader_counts(reader):
-    return {t: reader.arrays(t)[1].shape[0] for t in reader.topics}
+    return {t: sum(1 for _ in reader.messages([t])) for t in reader.topics}
 
 
 def test_switching_mid_run_through_the_parameter_service(tmp_path, ros_domain):
@@ -228,7 +262,7 @@ def test_switching_mid_run_through_the_parameter_service(tmp_path, ros_domain):
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
     client = node.create_client(SetParameters, '/controller_node/set_parameters')
-    graph, plant, lines, _ = _start_graph(cfg, tmp_path, ros_domain, lockstep)
+    graph, plant, lines, _ = start_graph(cfg, tmp_path, ros_domain, lockstep)
 
     def call(name, value):
         req = SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()])
@@ -243,9 +277,9 @@ def test_switching_mid_run_through_the_parameter_service(tmp_path, ros_domain):
         deadline = time.monotonic() + 30
         while not client.service_is_ready() and time.monotonic() < deadline:
             executor.spin_once(timeout_sec=0.05)
-        _wait_progress(lines, 600)
+        wait_progress(lines, 600)
         assert call('pd.kd', [50.0]).successful
-        _wait_progress(lines, 1600)
+        wait_progress(lines, 1600)
         rejected = call('controller_type', 'nonsense')
         assert not rejected.successful and 'controller_type' in rejected.reason
         assert call('controller_type', 'off').successful

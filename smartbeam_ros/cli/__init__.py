@@ -1,20 +1,26 @@
-"""The `smartbeam` command: model, simulate, analyze, run, bench, study, replay.
+"""The `smartbeam` command: model, simulate, analyze, run, bench, study, replay, reindex,
+estop, conformance.
 
 Each subcommand lives in its own module of this package with
 ``register(subparsers)``; this file only dispatches and turns expected failures
-into one-line errors with
-exit code 2 (argparse errors included), never a traceback.
+into one-line errors, never a traceback: bad input exit code 2 (argparse
+errors included), an output that could not be written during the run
+(outputs.OutputError, or as a last resort any OSError a command let escape:
+the path and the OS reason) exit code 1.
 """
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 
+from ..outputs import OutputError, os_error_line
 from ..params import ConfigError
 
 # One module per command, each with register(subparsers), in help order.
-SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay')
+SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay',
+                      'reindex', 'estop', 'conformance')
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -36,15 +42,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _interrupt(signum, frame):
+    # SIGTERM (timeout, systemd, CI runners) and SIGHUP (a closed terminal) stop a command
+    # the way Ctrl-C does: every process it started is stopped, outputs are closed.
+    raise KeyboardInterrupt
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    import threading
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            previous[sig] = signal.signal(sig, _interrupt)
     try:
         return int(args.handler(args) or 0)
+    except OutputError as exc:   # first: a failed bag write is both a BagError and this
+        print(f'smartbeam {args.command}: error: {exc}', file=sys.stderr)
+        return 1
     except ConfigError as exc:
         print(f'smartbeam {args.command}: error: {exc}', file=sys.stderr)
         return 2
+    except OSError as exc:
+        # Last resort: the commands name their outputs themselves.
+        print(f'smartbeam {args.command}: error: {os_error_line(exc)}', file=sys.stderr)
+        return 1
     except KeyboardInterrupt:
         print(f'smartbeam {args.command}: interrupted', file=sys.stderr)
         return 130
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
