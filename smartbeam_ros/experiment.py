@@ -26,7 +26,8 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
-from .node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE
+from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE,
+                          TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL)
 from .params import ConfigError
 from .runconfig import RunConfig
 
@@ -139,6 +140,12 @@ def run_in_process(cfg: RunConfig, out: str | None = None, source: str = 'simula
 _START_ALLOWANCE_S = 30.0   # starting four processes and discovery, on a loaded machine
 _SLACK_S = 5.0              # beyond a node's own timeouts before the launcher steps in
 _RECORDER_DRAIN_S = 15.0    # the recorder's drain after the plant's end, and its close
+_EXIT_GRACE_S = TEARDOWN_LIMIT_S + _SLACK_S   # a plant's exit after announcing its end
+
+
+def _work_done(returncode: int | None) -> bool:
+    """A node exited after finishing its work (cleanly, or ended by its teardown watchdog)."""
+    return returncode in (0, -TEARDOWN_SIGNAL)
 
 
 def _plant_line_reader(state: dict, n_steps: int, progress: Progress | None):
@@ -238,6 +245,7 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
                    + (n_steps * step_limit if lockstep else cfg.duration))
     interrupted = False
     finished = set()   # procs still running when a completed run was wound down
+    ended_at = None
     try:
         recorder = graph.start('recorder_node', args, RECORDER_NODE)
         graph.start('controller_node', args, CONTROLLER_NODE)
@@ -248,6 +256,12 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
         while plant.popen.poll() is None:
             now = time.monotonic()
             ended = state.get('stats') is not None   # the plant has announced the end of its run
+            if ended and ended_at is None:
+                ended_at = now
+            if ended and now - ended_at > _EXIT_GRACE_S:
+                result.errors.append(f'plant_node did not exit within {_EXIT_GRACE_S:g} s of the '
+                                     'end of its run')
+                break
             dead = [p for p in graph.procs if p is not plant and p.popen.poll() is not None
                     and not (ended and p is recorder)]
             if dead:
@@ -277,7 +291,7 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
         if recorder.popen.poll() is None and plant.popen.poll() is not None and not result.errors:
             result.errors.append(f'recorder_node did not close the bag within {_RECORDER_DRAIN_S:g} s '
                                  'of the end of the run')
-        if plant.popen.poll() == 0 and recorder.popen.poll() == 0:
+        if _work_done(plant.popen.poll()) and _work_done(recorder.popen.poll()):
             finished = {p.name for p in graph.alive()}
     except KeyboardInterrupt:
         interrupted = True
@@ -293,6 +307,10 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     for p in graph.procs:
         code = p.popen.returncode
         if code == 0:
+            continue
+        if code == -TEARDOWN_SIGNAL:
+            result.warnings.append(f'{p.name} finished its work but its middleware teardown hung; '
+                                   f'its {TEARDOWN_LIMIT_S:g} s watchdog ended it')
             continue
         if p.name in finished:
             # The plant completed and the recorder closed a complete bag before

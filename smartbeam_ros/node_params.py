@@ -12,6 +12,7 @@ and the README's parameter reference is generated from them.
 from __future__ import annotations
 
 import dataclasses
+import signal
 from functools import lru_cache
 
 from .params import ParamSpec, spec_table
@@ -23,6 +24,11 @@ DISTURBANCE_NODE = 'disturbance_node'
 RECORDER_NODE = 'recorder_node'
 REPLAY_NODE = 'replay_node'
 NODE_ORDER = (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE, RECORDER_NODE, REPLAY_NODE)
+
+# How a node that finished its work ends a hung middleware teardown (see
+# nodes.common.teardown_watchdog); the launcher reads the signal as "done".
+TEARDOWN_LIMIT_S = 5.0
+TEARDOWN_SIGNAL = signal.SIGALRM
 
 MODES = ('lockstep', 'realtime')
 ALL_TOPICS = '*'

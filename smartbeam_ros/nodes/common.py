@@ -18,10 +18,11 @@ import signal
 import sys
 import threading
 import time
-from contextlib import ExitStack
+from contextlib import ExitStack, contextmanager
 from typing import Any, Callable, Mapping
 
 from ..locations import ensure_ament_prefix
+from ..node_params import TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL
 from ..params import ConfigError, ParamSpec
 
 # rclpy imports are deferred to functions so `--help` stays fast and ROS-free.
@@ -131,13 +132,43 @@ def run_node(name: str, summary: str, specs_fn: Callable[[], Mapping[str, ParamS
             except Exception as exc:  # a failing close must still let the others run
                 print(f'{name}: error while closing: {one_line(exc)}', file=sys.stderr, flush=True)
                 code = code or 1
-        if node is not None:
-            try:
-                node.node.destroy_node()
-            except Exception:  # noqa: BLE001 - the process ends anyway
-                pass
-        rclpy.try_shutdown()
+        with teardown_watchdog(code):
+            if node is not None:
+                try:
+                    node.node.destroy_node()
+                except Exception:  # noqa: BLE001 - the process ends anyway
+                    pass
+            rclpy.try_shutdown()
     return code
+
+
+@contextmanager
+def teardown_watchdog(code: int, limit: float = TEARDOWN_LIMIT_S):
+    """End the process if the middleware teardown hangs.
+
+    Fast DDS 3.2 can deadlock deleting a participant while a discovery
+    callback for a departing peer runs (``set_listener`` spins on the callback,
+    which waits on a lock the deleting thread holds); the pybind call keeps the
+    GIL, so no Python thread can help. The watchdogs here need no GIL: a node
+    that finished its work (``code`` 0) ends by SIGALRM, which the launcher
+    reads as "done, teardown hung"; a failing node ends through faulthandler
+    with exit 1 and the stacks in its log.
+    """
+    import faulthandler
+    sys.stdout.flush()
+    sys.stderr.flush()
+    if code == 0:
+        signal.signal(TEARDOWN_SIGNAL, signal.SIG_DFL)
+        signal.setitimer(signal.ITIMER_REAL, limit)
+    else:
+        faulthandler.dump_traceback_later(limit, exit=True)
+    try:
+        yield
+    finally:
+        if code == 0:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+        else:
+            faulthandler.cancel_dump_traceback_later()
 
 
 def one_line(exc: BaseException) -> str:
