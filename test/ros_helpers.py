@@ -87,3 +87,25 @@ def wait_progress(lines, k, timeout=60.0):
     raise AssertionError(f'plant did not reach step {k}: {lines[-3:]}')
 
 
+def set_param(tester, node_name, name, value):
+    """One SetParameters call from the tester node; the SetParametersResult."""
+    from rcl_interfaces.srv import SetParameters
+    from rclpy.parameter import Parameter
+    client = tester.create_client(SetParameters, f'/{node_name}/set_parameters')
+    assert spin_until(tester, lambda: client.service_is_ready())
+    future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
+    assert spin_until(tester, future.done)
+    tester.destroy_client(client)
+    return future.result().results[0]
+
+
+def get_param(tester, node_name, name):
+    """One GetParameters call from the tester node; the value as Python."""
+    from rcl_interfaces.srv import GetParameters
+    from rclpy.parameter import parameter_value_to_python
+    client = tester.create_client(GetParameters, f'/{node_name}/get_parameters')
+    assert spin_until(tester, lambda: client.service_is_ready())
+    future = client.call_async(GetParameters.Request(names=[name]))
+    assert spin_until(tester, future.done)
+    tester.destroy_client(client)
+    return parameter_value_to_python(future.result().values[0])

@@ -12,7 +12,7 @@ import pytest
 
 import json
 
-from ros_helpers import Proc, spin_until, tag_of, tagged, wait_node
+from ros_helpers import Proc, get_param, set_param, spin_until, tag_of, tagged, wait_node
 
 from smartbeam_ros.locations import find_executable
 from smartbeam_ros.runconfig import build_run_config
@@ -61,46 +61,24 @@ def test_bad_parameter_at_start_is_one_line_exit_2(ros_domain, tmp_path):
         assert len(out.splitlines()) == 1 and word in out and 'Traceback' not in out
 
 
-def _set(tester, node_name, name, value):
-    from rcl_interfaces.srv import SetParameters
-    from rclpy.parameter import Parameter
-    client = tester.create_client(SetParameters, f'/{node_name}/set_parameters')
-    assert spin_until(tester, lambda: client.service_is_ready())
-    future = client.call_async(SetParameters.Request(parameters=[Parameter(name, value=value).to_parameter_msg()]))
-    assert spin_until(tester, future.done)
-    tester.destroy_client(client)
-    return future.result().results[0]
-
-
-def _get(tester, node_name, name):
-    from rcl_interfaces.srv import GetParameters
-    from rclpy.parameter import parameter_value_to_python
-    client = tester.create_client(GetParameters, f'/{node_name}/get_parameters')
-    assert spin_until(tester, lambda: client.service_is_ready())
-    future = client.call_async(GetParameters.Request(names=[name]))
-    assert spin_until(tester, future.done)
-    tester.destroy_client(client)
-    return parameter_value_to_python(future.result().values[0])
-
-
 def test_parameter_service_rejects_invalid_values(tester, ros_domain, tmp_path):
     proc = Proc('controller_node', ['--ros-args', '-p', 'controller_type:=psmc_aac'], ros_domain, tmp_path)
     try:
         wait_node(tester, 'controller_node', proc)
-        r = _set(tester, 'controller_node', 'pd.kd', [-1.0])
+        r = set_param(tester, 'controller_node', 'pd.kd', [-1.0])
         assert not r.successful and 'pd.kd' in r.reason and '-1.0' in r.reason
-        assert list(_get(tester, 'controller_node', 'pd.kd')) == [100.0]
-        r = _set(tester, 'controller_node', 'controller_type', 'bogus')
+        assert list(get_param(tester, 'controller_node', 'pd.kd')) == [100.0]
+        r = set_param(tester, 'controller_node', 'controller_type', 'bogus')
         assert not r.successful and 'controller_type' in r.reason and 'psmc_aac' in r.reason
-        assert _get(tester, 'controller_node', 'controller_type') == 'psmc_aac'
-        r = _set(tester, 'controller_node', 'aac.beta', 0)
+        assert get_param(tester, 'controller_node', 'controller_type') == 'psmc_aac'
+        r = set_param(tester, 'controller_node', 'aac.beta', 0)
         assert not r.successful and 'aac.beta' in r.reason
-        r = _set(tester, 'controller_node', 'beam.length', 0.5)  # its model is fixed while running
+        r = set_param(tester, 'controller_node', 'beam.length', 0.5)  # its model is fixed while running
         assert not r.successful
-        r = _set(tester, 'controller_node', 'pd.kp', [300.0, 200.0])
+        r = set_param(tester, 'controller_node', 'pd.kp', [300.0, 200.0])
         assert r.successful, r.reason
-        assert list(_get(tester, 'controller_node', 'pd.kp')) == [300.0, 200.0]
-        r = _set(tester, 'controller_node', 'controller_type', 'off')
+        assert list(get_param(tester, 'controller_node', 'pd.kp')) == [300.0, 200.0]
+        r = set_param(tester, 'controller_node', 'controller_type', 'off')
         assert r.successful, r.reason
     finally:
         assert proc.stop() == 0
