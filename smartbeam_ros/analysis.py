@@ -72,6 +72,9 @@ class Run:
     status: dict | None = field(default=None, repr=False)   # the plant's final status
     v_command: np.ndarray | None = field(default=None, repr=False)
     damaged: bool = False     # byte ranges of the bag were skipped (see its warnings)
+    # Timed parameter changes, in order: {'t': s, 'k': sample where it took effect,
+    # 'node': owning node, 'name': parameter, 'value': new value}.
+    events: list = field(default_factory=list, repr=False)
 
     @property
     def samples(self) -> int:
@@ -87,7 +90,7 @@ class Run:
                 'damaged': self.damaged, 'complete': self.complete, 'problems': list(self.problems),
                 'mode': self.mode,
                 'sample_rate': self.sample_rate, 'samples': self.samples, 'time_base': self.time_base,
-                'realtime': jsonable(self.realtime)}
+                'realtime': jsonable(self.realtime), 'events': jsonable(self.events)}
 
 
 @dataclass
