@@ -1086,13 +1086,18 @@ def _check_ticks(s: Session, mode: str):
     if early:
         return False, (f'{len(early)} samples published more than {EARLY_MS:g} ms before t0_wall_ns + '
                        f'k/rate (earliest {min(early):.1f} ms)')
-    intervals = sorted((t2 - t1) / (k2 - k1) / 1e6 for (k1, t1), (k2, t2) in zip(sens, sens[1:]) if k2 > k1)
-    median = intervals[len(intervals) // 2]
+    # The rate over the whole run: a late plant catching up publishes short intervals (which is
+    # right: each sample is for its own t_k), so single intervals say nothing about the rate.
+    (k_first, t_first), (k_last, t_last) = sens[0], sens[-1]
+    if k_last <= k_first:
+        return False, 'every received sample has the same k'
+    mean = (t_last - t_first) / (k_last - k_first) / 1e6
     period = 1e3 / rate
-    if abs(median - period) > 0.1 * period:
-        return False, f'median sample interval {median:.3f} ms, the rate says {period:.3f} ms'
+    if abs(mean - period) > 0.1 * period:
+        return False, (f'mean sample interval {mean:.3f} ms over samples {k_first}..{k_last}, the '
+                       f'rate says {period:.3f} ms')
     p50, p90 = lateness[len(lateness) // 2], lateness[int(len(lateness) * 0.9)]
-    return True, (f'{len(sens)} samples, none early, median interval {median:.3f} ms; published '
+    return True, (f'{len(sens)} samples, none early, mean interval {mean:.3f} ms; published '
                   f'p50 {p50:.2f} ms, p90 {p90:.2f} ms after t0_wall_ns + k/rate')
 
 

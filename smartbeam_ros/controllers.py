@@ -472,6 +472,13 @@ class _Config:
         self.inside = p['psmc_aac.compensator_placement'] == 'inside'
 
 
+def validate_controller_view(params: Mapping[str, Any], model_view: Mapping[str, Any],
+                             T: float) -> None:
+    """The checks ModalController makes on a parameter set (per-mode lengths, gains, horizon),
+    without building the controller; the number of modes is the model view's beam.num_modes."""
+    _Config(dict(params), int(model_view['beam.num_modes']), T)
+
+
 class ModalController:
     """The controller node's computation: sensor voltages in, actuator voltages out.
 

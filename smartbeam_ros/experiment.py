@@ -62,6 +62,8 @@ class ExperimentResult:
     run_id: str = ''
     complete: bool | None = None       # the recording holds everything the plant says it must
     problems: list[str] = field(default_factory=list)     # why it is not complete
+    events: list[dict] = field(default_factory=list)      # the timed changes as they were set
+    segments: list[dict] = field(default_factory=list)    # metrics between switches
 
     @property
     def controller(self) -> str:
@@ -94,10 +96,22 @@ class ExperimentResult:
 # ------------------------------------------------------------- checks
 def stability_warning(cfg: RunConfig) -> str | None:
     """The reason the sampled loop of ``cfg`` is unstable, or None (controllers.check_stability
-    on the plant's model with the controller's own model and gains)."""
+    on the plant's model with the controller's own model and gains), for the gains at the start
+    and after each of its events."""
     from .controllers import check_stability
+    from .events import segment_views
+    from .node_params import CONTROLLER_NODE
     ctrl = cfg.build_controller()
-    return check_stability(cfg.build_plant(), ctrl.model, cfg.controller_params, 1.0 / cfg.sample_rate)
+    plant = cfg.build_plant()
+    checked = []
+    for k, view, _ in segment_views(cfg.views, [c for c in cfg.events if c.node == CONTROLLER_NODE]):
+        if view in checked:
+            continue
+        checked.append(view)
+        warning = check_stability(plant, ctrl.model, view, 1.0 / cfg.sample_rate)
+        if warning:
+            return warning if k == 0 else f'after the event at {k / cfg.sample_rate:g} s (sample {k}): {warning}'
+    return None
 
 
 def check_stable(cfg: RunConfig, allow_unstable: bool) -> str | None:
@@ -110,10 +124,27 @@ def check_stable(cfg: RunConfig, allow_unstable: bool) -> str | None:
 
 # ------------------------------------------------------------- in-process
 def simulate_config(cfg: RunConfig, events: dict | None = None):
-    """Run a RunConfig in-process: (SimResult, metrics dict)."""
+    """Run a RunConfig in-process, with its events: (SimResult, metrics dict).
+
+    ``events`` (k -> controller changes) replaces the config's own controller
+    events (tests that probe a switch found in a recording)."""
+    from .disturbance import DISTURBANCE_PARAMS, Disturbance
+    from .node_params import CONTROLLER_NODE, DISTURBANCE_NODE
     from .simulation import simulate
+    controller_events: dict = {}
+    forces: dict = {}
+    force = dict(cfg.disturbance_params)
+    for change in cfg.events:
+        if change.node == CONTROLLER_NODE:
+            controller_events.setdefault(change.k, {}).update(change.changes)
+        elif change.node == DISTURBANCE_NODE:
+            force.update(change.changes)
+            forces[change.k] = Disturbance({k: v for k, v in force.items() if k in DISTURBANCE_PARAMS})
+    if events is not None:
+        controller_events = events
     result = simulate(cfg.build_plant(), cfg.build_controller(), cfg.build_disturbance(),
-                      cfg.sample_rate, cfg.duration, events=events, plant_io=cfg.plant)
+                      cfg.sample_rate, cfg.duration, events=controller_events, plant_io=cfg.plant,
+                      disturbance_events=forces)
     return result, result.metrics()
 
 
@@ -189,7 +220,7 @@ def node_parameters(cfg: RunConfig, out_dir: str, run_id: str, allow_unstable: b
                           'stability.plant_model': json.dumps(plant_model),
                           'stability.allow_unstable': bool(allow_unstable)},
         DISTURBANCE_NODE: {'use_sim_time': lockstep, 'trigger': 'clock' if lockstep else 'timer',
-                           'publish_rate': cfg.sample_rate, 'qos_depth': qos_depth},
+                           'qos_depth': qos_depth},
         RECORDER_NODE: {'use_sim_time': lockstep, 'output': os.path.abspath(out_dir),
                         'run_config': json.dumps(run_config), 'qos_depth': qos_depth},
     }
@@ -225,6 +256,8 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     work = tempfile.mkdtemp(prefix='smartbeam_run_')
     params_file = os.path.join(work, 'params.yaml')
     extra = node_parameters(cfg, out_dir, run_id, allow_unstable, realtime_priority)
+    if lockstep and cfg.events:
+        extra[PLANT_NODE]['hold_before'] = sorted({c.k for c in cfg.events})
     for node, values in (extra_params or {}).items():
         extra.setdefault(node, {}).update(values)
     cfg.write_node_params(params_file, extra)
@@ -246,12 +279,18 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     interrupted = False
     finished = set()   # procs still running when a completed run was wound down
     ended_at = None
+    client = driver = None
     try:
         recorder = graph.start('recorder_node', args, RECORDER_NODE)
         graph.start('controller_node', args, CONTROLLER_NODE)
         graph.start('disturbance_node', args, DISTURBANCE_NODE)
         plant = graph.start('plant_node', args, PLANT_NODE,
                             on_line=_plant_line_reader(state, n_steps, progress))
+        if cfg.events:
+            from .rosclient import GraphClient
+            from .timed import EventDriver
+            client = GraphClient('smartbeam_events', domain_id)
+            driver = EventDriver(client, cfg.events, run_id, lockstep)
         deadline = started + timeout
         while plant.popen.poll() is None:
             now = time.monotonic()
@@ -282,7 +321,14 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
             if now > deadline:
                 result.errors.append(f'run did not finish within {timeout:.0f} s')
                 break
-            time.sleep(0.05)
+            if driver is None:
+                time.sleep(0.05)
+                continue
+            client.spin(0.01 if driver.pending else 0.05)
+            driver.poll()
+            if driver.error:
+                result.errors.append(driver.error)
+                break
         # The recorder drains and closes by itself after the plant's final status.
         drain_end = time.monotonic() + _RECORDER_DRAIN_S
         while (recorder.popen.poll() is None and plant.popen.poll() is not None
@@ -298,9 +344,15 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
         result.errors.append('interrupted')
     finally:
         _stop_in_order(graph)
+        if client is not None:
+            client.close()
     result.wall_time_s = time.monotonic() - started
     result.steps = state['k']
     result.plant_stats = state.get('stats')
+    if driver is not None:
+        result.events = driver.applied
+        if (result.plant_stats or {}).get('state') == 'done' and not driver.error:
+            result.errors += driver.missing()
     if result.plant_stats:
         result.steps = result.plant_stats.get('steps', result.steps)
         result.realtime = result.plant_stats.get('realtime')

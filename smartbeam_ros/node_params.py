@@ -82,12 +82,24 @@ PLANT_LOOP_PARAMS = spec_table([
               'Real time: a command is applied only while the sample it answers is at most this '
               'many samples old; older ones are refused (counted as late) and a held command that '
               'grows older gives zero actuation', 'samples', low=0, high=1000),
+    ParamSpec('hold_before', [-1], 'int_array',
+              "Lockstep: before publishing each of these samples the plant announces 'held' (with k) "
+              'on /beam/plant_status and waits until release >= k, so that parameter changes made '
+              'meanwhile take effect exactly at sample k (timed events); [-1]: no holds (a ROS '
+              'array parameter cannot default to empty)', 'samples', low=-1),
+    ParamSpec('release', -1, 'int',
+              'Lockstep: the plant continues past a hold before sample k once release >= k (set it '
+              'after the changes for sample k were acknowledged)', 'samples', low=-1),
+    ParamSpec('hold_timeout', 60.0, 'double',
+              'Lockstep: a hold without release for this long fails the run', 's',
+              low=0.0, low_open=True),
     ParamSpec('ack_timeout', 5.0, 'double',
               'At the end of a run, how long to wait for every subscriber to acknowledge the '
               "plant's samples before the run is announced done", 's', low=0.0, low_open=True),
 ])
 # Changing the model or the loop of a running plant has no sensible meaning.
-PLANT_ADJUSTABLE = frozenset({'step_timeout', 'watchdog_timeout', 'progress_interval'})
+PLANT_ADJUSTABLE = frozenset({'step_timeout', 'watchdog_timeout', 'progress_interval', 'release',
+                              'hold_timeout'})
 
 
 def peer_param(role: str, node: str) -> ParamSpec:
@@ -120,8 +132,11 @@ DISTURBANCE_LOOP_PARAMS = spec_table([
     ParamSpec('trigger', 'clock', 'string',
               'clock: one value per /clock tick (lockstep); timer: own wall-clock timer (real time)',
               choices=('clock', 'timer')),
-    ParamSpec('publish_rate', 1000.0, 'double', 'Timer rate when trigger is timer', 'Hz',
-              low=0.0, low_open=True, high=100000.0),
+    ParamSpec('realtime_lead', 0.05, 'double',
+              "trigger timer: h(t_k) is published this long before sample k is due on the plant's "
+              'clock, so a disturbance node scheduled late by less than that still acts on time; a '
+              'force parameter change takes effect about this long after it is accepted', 's',
+              low=0.0, low_open=True, high=1.0),
 ])
 
 RECORDER_PARAMS = spec_table([

@@ -72,6 +72,7 @@ class RunConfig:
     duration: float
     views: dict[str, dict[str, Any]]
     param_files: list[str] = field(default_factory=list)
+    events: list = field(default_factory=list)   # events.Change, in sample order
 
     @property
     def plant(self) -> dict[str, Any]:
@@ -126,6 +127,7 @@ class RunConfig:
             'controller_params': copy.deepcopy(self.controller_params),
             'disturbance_params': copy.deepcopy(self.disturbance_params),
             'param_files': list(self.param_files),
+            'events': [c.to_dict() for c in self.events],
         }
 
     def node_param_document(self, extra: dict[str, dict[str, Any]] | None = None) -> dict:
@@ -149,10 +151,12 @@ class RunConfig:
 def build_run_config(controller: str | None = None, disturbance: str | None = None,
                      sample_rate: float | None = None, duration: float | None = None,
                      mode: str | None = None, param_files: Sequence[str] = (),
-                     overrides: dict[str, Any] | None = None) -> RunConfig:
+                     overrides: dict[str, Any] | None = None,
+                     events: Sequence = ()) -> RunConfig:
     """Resolve every node's view; raise ConfigError on anything invalid.
 
-    ``overrides`` apply to every node that knows the name (like ``-p`` on all).
+    ``overrides`` apply to every node that knows the name (like ``-p`` on all);
+    ``events`` (events.Event) are scheduled and checked against the resolved views.
     """
     from .controllers import CONTROLLER_TYPES
     specs = run_nodes()
@@ -204,9 +208,12 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
     dist_name = disturbance
     if dist_name is None:
         dist_name = _preset_name(views[DISTURBANCE_NODE], presets)
+    from .events import schedule
+    changes = schedule(list(events), views, plant['sample_rate'],
+                       int(round(plant['duration'] * plant['sample_rate'])))
     return RunConfig(controller=ctrl['controller_type'], disturbance=dist_name, mode=plant['mode'],
                      sample_rate=plant['sample_rate'], duration=plant['duration'], views=views,
-                     param_files=files)
+                     param_files=files, events=changes)
 
 
 def _preset_name(dist_view: dict[str, Any], presets: dict[str, dict[str, Any]]) -> str:

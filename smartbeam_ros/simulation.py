@@ -211,14 +211,17 @@ def _check_positive(name: str, value) -> float:
 
 
 def simulate(plant, controller, disturbance, rate: float, duration: float,
-             events: dict | None = None, plant_io: dict | None = None) -> SimResult:
+             events: dict | None = None, plant_io: dict | None = None,
+             disturbance_events: dict | None = None) -> SimResult:
     """Run the closed loop (module docstring) for round(duration * rate) samples.
 
     ``plant`` is the plant's BeamModel, ``plant_io`` its PLANT_IO_PARAMS (the
     plant_node view carries them). ``events`` maps a sample index k to
     parameter changes applied with ``controller.set_params`` just before
     sample k (a mid-run switch, as the parameter service does it on a running
-    controller_node). A state that leaves the safety bound or stops being
+    controller_node); ``disturbance_events`` maps k to the disturbance that
+    gives h(t_j) from sample k on (a changed force, as disturbance_node
+    applies it). A state that leaves the safety bound or stops being
     finite raises ConfigError naming the sample, as plant_node ends such a run.
     """
     rate = _check_positive('rate', rate)
@@ -236,7 +239,12 @@ def simulate(plant, controller, disturbance, rate: float, duration: float,
     events = dict(events or {})
     t_ns = np.array([sample_time_ns(k, rate) for k in range(K)], dtype=np.int64)
     t = t_ns * 1e-9
-    h = np.array([disturbance.value(float(tk)) for tk in t])
+    forces = dict(disturbance_events or {})
+    h = np.empty(K)
+    force = disturbance
+    for k in range(K):
+        force = forces.get(k, force)
+        h[k] = force.value(float(t[k]))
     X = np.empty((K, 2 * N))
     VS = np.empty((K, Ns))
     VA = np.empty((K, Na))

@@ -49,9 +49,11 @@ class PeerFilter:
     then unknown which one drives the beam.
     """
 
-    def __init__(self, topic: str, expected: str):
+    def __init__(self, topic: str, expected: str, *also: str):
         self.topic = topic
         self.expected = expected.lstrip('/')
+        # A topic several peers publish on (the parameter-change records): any of them.
+        self.accepted_names = {self.expected} | {a.lstrip('/') for a in also}
         self.gids: dict[bytes, str] = {}      # accepted GID -> node name
         self.foreign: dict[str, int] = {}     # source name -> refused messages
         self.names: dict[bytes, str] = {}     # any GID seen in the graph -> node name
@@ -75,7 +77,7 @@ class PeerFilter:
                 unresolved.append(gid)
                 continue
             names[gid] = full
-            if self.expected in (name, full.lstrip('/')):
+            if name in self.accepted_names or full.lstrip('/') in self.accepted_names:
                 accepted[gid] = full
         prefixes = {gid[:12]: full for gid, full in accepted.items()}
         prefixes.update(self.prefixes)

@@ -30,10 +30,13 @@ CLOCK = '/clock'
 PLANT_STATUS = '/beam/plant_status'
 RECORDER_STATUS = '/beam/recorder_status'
 EMERGENCY_STOP = '/beam/emergency_stop'
+PARAMETER_CHANGES = '/beam/parameter_changes'
+PARAMETER_EVENTS = '/parameter_events'
 
 FLOAT_ARRAY = 'std_msgs/msg/Float64MultiArray'
 STRING = 'std_msgs/msg/String'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
+PARAMETER_EVENT_TYPE = 'rcl_interfaces/msg/ParameterEvent'
 
 TOPIC_TYPES = {
     SENSOR: FLOAT_ARRAY,
@@ -45,6 +48,8 @@ TOPIC_TYPES = {
     CLOCK: CLOCK_TYPE,
     PLANT_STATUS: STRING,
     EMERGENCY_STOP: STRING,
+    PARAMETER_CHANGES: STRING,
+    PARAMETER_EVENTS: PARAMETER_EVENT_TYPE,
 }
 
 # Topics with one message per sample, each tagged with its sample index.
@@ -52,9 +57,11 @@ PER_SAMPLE_TOPICS = (SENSOR, ACTUATOR, DISTURBANCE, MODAL_STATE, DIAGNOSTICS, AP
 # The plant's own per-sample streams: exactly one message for every sample k of a run.
 PLANT_STREAMS = (SENSOR, MODAL_STATE, APPLIED)
 
-# Topics a run records by default (all of the graph's data topics, and the plant's status).
+# Topics a run records by default: the graph's data topics, the plant's status, the
+# emergency stop, the parameter changes with the sample each took effect at, and the
+# standard /parameter_events (as rosbag2 records them).
 RECORDED_TOPICS = (SENSOR, ACTUATOR, DISTURBANCE, MODAL_STATE, DIAGNOSTICS, APPLIED, PLANT_STATUS,
-                   EMERGENCY_STOP)
+                   EMERGENCY_STOP, PARAMETER_CHANGES, PARAMETER_EVENTS)
 
 _TAG = re.compile(r'^k=(\d+) run=([0-9A-Za-z_-]*)$')
 
@@ -121,3 +128,22 @@ def parse_stop(text: str) -> dict | None:
     except ValueError:
         return None
     return body if isinstance(body, dict) and body.get('stop') is True else None
+
+
+def parameter_change_message(node: str, run: str, k: int, changes: dict) -> str:
+    """The JSON on PARAMETER_CHANGES: ``node`` computed sample ``k`` of run ``run`` first with
+    ``changes`` (parameter name -> value)."""
+    return json.dumps({'node': node, 'run': run, 'k': int(k), 'set': changes})
+
+
+def parse_parameter_change(text: str) -> dict | None:
+    """A parameter-change record, or None when the text is not one."""
+    try:
+        body = json.loads(text)
+    except ValueError:
+        return None
+    ok = (isinstance(body, dict) and isinstance(body.get('node'), str)
+          and isinstance(body.get('run'), str) and isinstance(body.get('k'), int)
+          and not isinstance(body.get('k'), bool) and body['k'] >= 0
+          and isinstance(body.get('set'), dict) and body['set'])
+    return body if ok else None

@@ -154,3 +154,29 @@ def test_the_players_take_the_peer_names_and_the_rate_the_plant_is_given():
             '-p', 'plant_node:peers.disturbance:=/lab/shaker', '-p', 'sample_rate:=500.0']
     assert peer_names(args) == ('rig_ctrl', '/lab/shaker')
     assert main_duration(args) == 0.6 and main_duration([]) == 0.3
+
+
+def _ticks_session(times_ms, t0_ns=10**12, rate=1000.0):
+    from smartbeam_ros import topics
+    from smartbeam_ros.conformance import Sample, Session
+    s = Session('t', 'realtime', 1.0)
+    s.statuses.append({'state': 'running', 't0_wall_ns': t0_ns, 'rate': rate})
+    s.streams[topics.SENSOR] = [Sample(k, 'r1', (0.0,), [], 0, t0_ns + int(ms * 1e6))
+                                for k, ms in enumerate(times_ms)]
+    return s
+
+
+def test_the_tick_check_accepts_a_late_plant_catching_up_and_refuses_one_off_the_rate():
+    from smartbeam_ros.conformance import _check_ticks
+    # 1 kHz, late by up to 40 ms under load and catching up in bursts: on the rate.
+    catching_up = [k + (40.0 if 100 <= k < 140 else 0.0) - (k - 100 if 100 <= k < 140 else 0.0)
+                   for k in range(300)]
+    ok, reason = _check_ticks(_ticks_session(catching_up), 'realtime')
+    assert ok, reason
+    # 20 % slow: 1.2 ms per sample.
+    ok, reason = _check_ticks(_ticks_session([1.2 * k for k in range(300)]), 'realtime')
+    assert not ok and 'mean sample interval 1.200 ms' in reason
+    # Early: sample 50 published 5 ms before its time.
+    early = [float(k) - (5.0 if k == 50 else 0.0) for k in range(300)]
+    ok, reason = _check_ticks(_ticks_session(early), 'realtime')
+    assert not ok and 'before t0_wall_ns' in reason

@@ -198,7 +198,7 @@ def test_lockstep_reports_a_node_that_stops_answering(tmp_path, ros_domain):
 def test_realtime_watchdog_zeroes_and_recovers(tmp_path, ros_domain):
     cfg = build_run_config('pd', 'sine', duration=8.0, mode='realtime')
     realtime = {CONTROLLER_NODE: {'use_sim_time': False, 'qos_depth': 1000},
-                DISTURBANCE_NODE: {'trigger': 'timer', 'publish_rate': 1000.0, 'qos_depth': 1000},
+                DISTURBANCE_NODE: {'trigger': 'timer', 'qos_depth': 1000},
                 PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.1,
                              'watchdog_timeout': 0.05, 'qos_depth': 1000},
                 RECORDER_NODE: {'output': str(tmp_path / 'bag'), 'qos_depth': 1000}}

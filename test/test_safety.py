@@ -349,7 +349,7 @@ def _realtime(tmp_path, name, domain, flood=False):
     from ros_helpers import start_graph
     cfg = build_run_config('pd', 'sine', duration=4.0, mode='realtime')
     extra = {'controller_node': {'qos_depth': 10000, 'realtime_priority': 20},
-             'disturbance_node': {'trigger': 'timer', 'publish_rate': 1000.0, 'qos_depth': 10000},
+             'disturbance_node': {'trigger': 'timer', 'qos_depth': 10000},
              'plant_node': {'wait_for_recorder': True, 'progress_interval': 0.1, 'qos_depth': 10000,
                             'realtime_priority': 20, 'max_command_age': 2},
              'recorder_node': {'output': str(tmp_path / name), 'qos_depth': 10000}}

@@ -29,25 +29,36 @@ def add_run_arguments(p, with_mode: bool = False) -> None:
                    help='ROS 2 parameter file (repeatable; later files win)')
     p.add_argument('-p', '--param', action='append', default=[], dest='overrides',
                    metavar='NAME:=VALUE', help='override a parameter for every node that has it')
+    p.add_argument('--event', action='append', default=[], dest='events', metavar='T:NAME=VALUE',
+                   help='change a run-time parameter of the controller or the disturbance at T s '
+                        'of experiment time (repeatable; VALUE as -p writes it), e.g. '
+                        '1.5:controller_type=psmc_aac or 2.5:pd.kd=[50.0]')
     p.add_argument('--allow-unstable', action='store_true',
                    help='run even when the sampled PD/PSMC loop is unstable (spectral radius >= 1)')
 
 
 def config_from_args(args) -> RunConfig:
     from ..experiment import DEFAULT_DURATION
-    from ..node_params import PLANT_NODE
     if args.duration is not None and not args.duration > 0:
         raise ConfigError(f'--duration {args.duration!r} is invalid; allowed: > 0 s')
     if args.rate is not None and not args.rate > 0:
         raise ConfigError(f'--rate {args.rate!r} is invalid; allowed: > 0 Hz')
+    from ..events import parse_event
     overrides = dict(parse_override(o) for o in args.overrides)
-    cfg = build_run_config(controller=args.controller, disturbance=args.disturbance,
-                           sample_rate=args.rate, duration=args.duration,
-                           mode=getattr(args, 'mode', None), param_files=args.params_files,
-                           overrides=overrides)
-    if cfg.duration <= 0:
-        cfg.duration = DEFAULT_DURATION
-        cfg.views[PLANT_NODE]['duration'] = DEFAULT_DURATION
+    events = [parse_event(e) for e in getattr(args, 'events', [])]
+
+    def build(duration):
+        return build_run_config(controller=args.controller, disturbance=args.disturbance,
+                                sample_rate=args.rate, duration=duration,
+                                mode=getattr(args, 'mode', None), param_files=args.params_files,
+                                overrides=overrides, events=events)
+    cfg = build(args.duration) if args.duration is not None else None
+    if cfg is None:
+        # The plant's own default (0: until stopped) means nothing for a recorded run.
+        first = build_run_config(controller=args.controller, disturbance=args.disturbance,
+                                 sample_rate=args.rate, mode=getattr(args, 'mode', None),
+                                 param_files=args.params_files, overrides=overrides)
+        cfg = build(first.duration if first.duration > 0 else DEFAULT_DURATION)
     return cfg
 
 

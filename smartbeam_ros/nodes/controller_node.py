@@ -12,10 +12,15 @@ law is controllers.ModalController with the node's own copy of the beam model.
 standard parameter service; a change is validated as a whole, including the
 stability of the sampled closed loop (on the plant's model given in
 ``stability.plant_model``, else on the controller's own, and saying which),
-rejected with a reason (old value kept) or logged with the sample it takes
-effect at. Switching ``controller_type`` resets the new law's state.
+rejected with a reason (old value kept) or applied from the next sample
+computed, which it announces on /beam/parameter_changes with that sample's
+index (so a recording shows where every switch took effect, whoever made it).
+Switching ``controller_type`` resets the new law's state. The first sample
+of a new run (a new run id) resets the whole controller, as a fresh one.
 
-Safe state: on an emergency stop it commands zero from then on; when it is
+Safe state: on an emergency stop it commands zero from then on (a stop raised
+for one run ends with that run; one for no run in particular holds until the
+node restarts); when it is
 stopped (SIGINT, SIGTERM, SIGHUP, its parent gone) it sends one zero command
 (tagged with the sample after the last one it answered) before it exits.
 """
@@ -29,7 +34,7 @@ import numpy as np
 from .. import topics
 from ..node_params import CONTROLLER_NODE, node_table
 from ..params import ConfigError
-from ..qos import data_qos
+from ..qos import data_qos, events_qos
 from ..steps import Refused
 from .common import FastSpinner, apply_realtime_priority, run_node
 from .estop import EmergencyStop
@@ -73,6 +78,10 @@ class ControllerNode:
         self.sub = node.create_subscription(Float64MultiArray, topics.SENSOR, self._on_sensor, qos,
                                             raw=True)
         self.estop = EmergencyStop(node, self._on_estop)
+        from std_msgs.msg import String
+        self._String = String
+        self.changes_pub = node.create_publisher(String, topics.PARAMETER_CHANGES, events_qos())
+        self.announce: dict = {}       # accepted changes not yet used for a sample
         self.stopped = False
         self.every_sample = p['queued_samples'] == 'all'
         self.pending = None            # the newest sample of the current batch
@@ -120,8 +129,8 @@ class ControllerNode:
 
     def _apply(self, changes):
         self.controller.set_params(changes)
-        nxt = 0 if self.last is None else self.last[0] + 1
-        self.node.get_logger().info(f'parameter change accepted, in effect from sample {nxt}: '
+        self.announce.update(changes)
+        self.node.get_logger().info('parameter change accepted, in effect from the next sample: '
                                     + ', '.join(f'{k} = {v!r}' for k, v in changes.items()))
 
     # ------------------------------------------------------------ samples
@@ -154,6 +163,8 @@ class ControllerNode:
             return
         v_s, k, run = self.pending
         self.pending = None
+        if self.last is not None and self.last[1] != run:
+            self._new_run(run)
         if self.stopped:
             v_a = np.zeros(self.Na)
         else:
@@ -170,6 +181,22 @@ class ControllerNode:
         self.diag_pub.publish(self.controller.last_diagnostics_array.ravel(), k, run)
         self.last = (k, run)
         self.steps += 1
+        if self.announce:
+            msg = self._String()
+            msg.data = topics.parameter_change_message(CONTROLLER_NODE, run, k, self.announce)
+            self.changes_pub.publish(msg)
+            self.announce = {}
+
+    def _new_run(self, run: str) -> None:
+        """A graph that stays up: the next run starts from rest, as a fresh controller would."""
+        self.controller.reset()
+        stop = self.estop.request
+        if self.stopped and stop is not None and stop.get('run') and stop.get('run') != run:
+            self.stopped = False
+            self.estop.rearm()
+            self.node.get_logger().info(f'run {run}: the emergency stop of run {stop["run"]} ended '
+                                        'with it')
+        self.node.get_logger().info(f'run {run}: controller reset')
 
     def _on_estop(self, request: dict):
         self.stopped = True

@@ -10,12 +10,14 @@ ends.
 
 trigger = clock (lockstep): one value per /clock tick of the plant, for the
 sample whose time the tick carries. trigger = timer (real time): h(t_k) is
-published LEAD_S (20 ms) ahead of sample k on the plant's clock; the plant
-keeps the values by sample and applies h(k) at the tick that ends sample k,
-so a disturbance node that is scheduled late by less than that still acts on
-time. A parameter change then takes effect LEAD_S after it is accepted. The force law itself is disturbance.Disturbance;
-its parameters can be changed while running (validated, then used from the
-next value on).
+published realtime_lead (50 ms) ahead of sample k on the plant's clock; the
+plant keeps the values by sample and applies h(k) at the tick that ends
+sample k, so a disturbance node that is scheduled late by less than that
+still acts on time. A force parameter change then takes effect about
+realtime_lead after it is accepted. The force law itself is
+disturbance.Disturbance; its parameters can be changed while running
+(validated, then used from the next value not yet published, whose sample
+index it announces on /beam/parameter_changes).
 """
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ import time
 
 from .. import topics
 from ..node_params import DISTURBANCE_NODE, node_table
-from ..qos import data_qos, latched_qos
+from ..qos import data_qos, events_qos, latched_qos
 from ..simulation import sample_time_ns
 from ..steps import PeerFilter
 from .common import FastSpinner, run_node, running
@@ -35,7 +37,6 @@ from .tagged import Drops, TaggedPublisher
 SUMMARY = 'Disturbance force h(t) (impulse, sine, none) for the beam, per /clock tick or on a timer.'
 
 _ENDED = ('done', 'failed', 'stopped')
-LEAD_S = 0.02
 
 
 def disturbance_specs():
@@ -57,6 +58,9 @@ class DisturbanceNode:
         install_validator(node, self.specs, check=self._check, apply=self._apply)
         qos = data_qos(self.p['qos_depth'])
         self.pub = TaggedPublisher(node, topics.DISTURBANCE, topics.layout(topics.DISTURBANCE), qos)
+        self._String = String
+        self.changes_pub = node.create_publisher(String, topics.PARAMETER_CHANGES, events_qos())
+        self.announce: dict = {}   # accepted changes not yet used for a value
         self.plant = PeerFilter(topics.CLOCK, self.p['peers.plant'])
         self.clock_drops = Drops(node, topics.CLOCK)
         self.run: dict | None = None     # the plant's 'running' status
@@ -79,6 +83,8 @@ class DisturbanceNode:
         if not isinstance(status, dict):
             return
         if status.get('state') == 'running':
+            if self.run is not None and status.get('run') == self.run.get('run'):
+                return   # the same run resumed after a hold: nothing starts again
             self.run = status
             self._k_next = 0
             early, self._early = self._early, []
@@ -91,6 +97,12 @@ class DisturbanceNode:
         rate = float(self.run['rate'])
         t = sample_time_ns(k, rate) * 1e-9
         self.pub.publish([self.disturbance.value(t)], k, self.run['run'])
+        if self.announce:
+            msg = self._String()
+            msg.data = topics.parameter_change_message(DISTURBANCE_NODE, self.run['run'], k,
+                                                       self.announce)
+            self.changes_pub.publish(msg)
+            self.announce = {}
 
     # ------------------------------------------------------------ lockstep
     def _on_clock(self, msg, info):
@@ -156,7 +168,7 @@ class DisturbanceNode:
             if n is not None and k >= n:
                 spinner.spin_once(0.05)
                 continue
-            due = int(self.run['t0_wall_ns'] + (k - self._lead(rate)) * period)
+            due = int(self.run['t0_wall_ns'] + (k - self._lead(rate, self.p['realtime_lead'])) * period)
             wait = due - time.time_ns()
             if wait > 0:
                 spinner.spin_once(wait / 1e9)
@@ -165,10 +177,9 @@ class DisturbanceNode:
             self._k_next = k + 1
 
     @staticmethod
-    def _lead(rate: float) -> int:
-        """Real time: h(k) goes out this many samples ahead of sample k (20 ms: a
-        normally scheduled process on a loaded machine is late by less than that)."""
-        return max(1, int(round(LEAD_S * rate)))
+    def _lead(rate: float, lead_s: float) -> int:
+        """Real time: h(k) goes out this many samples ahead of sample k."""
+        return max(1, int(round(lead_s * rate)))
 
     # ------------------------------------------------------------ parameters
     def _candidate(self, changes):
@@ -182,6 +193,9 @@ class DisturbanceNode:
     def _apply(self, changes):
         self.disturbance = self._candidate(changes)
         self.p.update(changes)
+        force = {k: v for k, v in changes.items() if k in self._force_names}
+        if force:
+            self.announce.update(force)
 
 
 def main(argv=None):

@@ -58,6 +58,10 @@ class EmergencyStop:
         self.pub.publish(msg)
         self._trigger(json.loads(msg.data))
 
+    def rearm(self) -> None:
+        """Listen for the next stop (the one heard belonged to a run that has ended)."""
+        self.request = None
+
     def _trigger(self, body: dict) -> None:
         if self.request is None:
             self.request = body

@@ -17,6 +17,9 @@ a lost or reordered one ends the run with an error naming the step, the
 topic and the source. A node that does not answer within ``step_timeout``
 ends the run with an error naming it. Before the run is announced done, every
 subscriber has acknowledged the plant's samples (nothing lost in lockstep).
+Before each sample in ``hold_before`` the plant announces 'held' (with k) and
+waits until ``release`` >= k: timed parameter changes made meanwhile take
+effect exactly at sample k; it then announces 'running' again ('resumed': k).
 
 realtime: a wall-clock loop at the sample rate, sample 0 at the t0 the
 'running' status announces (the disturbance node aligns its h(t_k) to it).
@@ -89,6 +92,10 @@ class PlantNode:
         self.n_steps = int(round(p['duration'] * self.rate)) if p['duration'] > 0 else None
         self.lockstep = p['mode'] == 'lockstep'
         self.run = _run_id(p['run_id'])
+        self.holds = self._holds(p['hold_before'])
+        self.holding: int | None = None
+        self._held_at = 0.0
+        self._running_body: dict = {}
         install_validator(node, self.specs, apply=self._apply)
 
         self.k = 0
@@ -143,6 +150,22 @@ class PlantNode:
         self._rclpy = rclpy
 
     # ------------------------------------------------------------ parameters
+    def _holds(self, ks) -> set[int]:
+        ks = [int(k) for k in ks]
+        if ks == [-1]:
+            return set()
+        if any(k < 1 for k in ks):
+            raise ConfigError(f'{PLANT_NODE}: parameter hold_before = {ks!r} is invalid; allowed: '
+                              'samples >= 1, or [-1] for none')
+        if ks and self.p['mode'] != 'lockstep':
+            raise ConfigError(f'{PLANT_NODE}: parameter hold_before = {list(ks)!r} is invalid in '
+                              'real time (the loop cannot wait); allowed: empty')
+        late = [k for k in ks if self.n_steps is not None and k >= self.n_steps]
+        if late:
+            raise ConfigError(f'{PLANT_NODE}: parameter hold_before = {list(ks)!r} is invalid '
+                              f'({late[0]} is not a sample of the run); allowed: 1 .. {self.n_steps - 1}')
+        return set(ks)
+
     def _apply(self, changes):
         for name, value in changes.items():
             self.p[name] = value
@@ -233,7 +256,7 @@ class PlantNode:
         return True
 
     def _try_advance(self):
-        while not self.done:
+        while not self.done and self.holding is None:
             if self.k not in self.act_steps.values or self.k not in self.dist_steps.values:
                 return
             if not self._advance(self.act_steps.take(self.k), self.dist_steps.take(self.k)):
@@ -242,7 +265,24 @@ class PlantNode:
                 self._finish('done')
                 return
             self._report_progress()
+            if self.k in self.holds and self.p['release'] < self.k:
+                self._hold()
+                return
             self._publish_sample()
+
+    def _hold(self) -> None:
+        self.holding, self._held_at = self.k, time.monotonic()
+        self._status('held', **dict(self._running_body, k=self.k))
+
+    def _check_release(self) -> None:
+        """Continue past a hold once released; a hold nobody releases fails the run."""
+        if self.p['release'] >= self.holding:
+            k, self.holding = self.holding, None
+            self._status('running', **dict(self._running_body, resumed=k))
+            self._publish_sample()
+        elif time.monotonic() - self._held_at > self.p['hold_timeout']:
+            self._safe_stop('failed', f'held before sample {self.holding} for '
+                            f'hold_timeout = {self.p["hold_timeout"]:g} s without release')
 
     def _report_progress(self):
         if self.p['progress_interval'] and time.monotonic() - self._last_progress >= self.p['progress_interval']:
@@ -390,8 +430,9 @@ class PlantNode:
         start_mono = time.monotonic_ns() + (0 if self.lockstep else int(_RT_START_DELAY_S * 1e9))
         t0_wall = time.time_ns() + (start_mono - time.monotonic_ns())
         self._t0_ns = start_mono
-        self._status('running', t0_wall_ns=t0_wall, start_wall_ns=time.time_ns(), modes=self.N,
-                     sensors=self.Ns, actuators=self.Na)
+        self._running_body = dict(t0_wall_ns=t0_wall, start_wall_ns=time.time_ns(), modes=self.N,
+                                  sensors=self.Ns, actuators=self.Na)
+        self._status('running', **self._running_body)
         self._loop_started = time.monotonic()
         self.node.get_logger().info(f'graph connected; running {self.p["mode"]} at {self.rate:g} Hz'
                                     + (f' for {self.n_steps} steps' if self.n_steps else ''))
@@ -421,9 +462,12 @@ class PlantNode:
     def _spin_lockstep(self, executor):
         self._publish_sample()
         while running(self.node) and not self.done:
-            executor.spin_once(0.1)
+            executor.spin_once(0.1 if self.holding is None else 0.005)
             if self.done or not self._check_peers():
                 break
+            if self.holding is not None:
+                self._check_release()
+                continue
             waited = time.monotonic() - self._last_publish
             if waited > self.p['step_timeout']:
                 who = []

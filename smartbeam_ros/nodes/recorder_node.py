@@ -3,7 +3,9 @@
 Raw (serialized) subscriptions: the CDR bytes go into the bag untouched, as
 rosbag2 does; log time is the node's receive time (simulated time with
 use_sim_time), publish time the sender's source timestamp. The per-sample
-topics are recorded from the graph's own nodes only (``peers.*``, by GID);
+topics and the parameter-change records are recorded from the graph's own
+nodes only (``peers.*``, by GID); /parameter_events from every node, as
+rosbag2 records it;
 messages of any other publisher are counted per source, named in the bag's
 ``recording`` record, and not recorded. Once every recorded topic has a
 publisher it reports ``ready`` on /beam/recorder_status (latched), which a
@@ -81,6 +83,8 @@ class RecorderNode:
         self.counts: dict[str, int] = {}
         self.tags: dict[str, list[int]] = {}
         self.peers: dict[str, PeerFilter] = {}
+        also = {topics.PARAMETER_CHANGES: (p['peers.disturbance'],)}
+        owner[topics.PARAMETER_CHANGES] = p['peers.controller']
         self.subs = []
         self.callbacks = {}
         self.held: dict[tuple, list] = {}   # (topic, gid) -> messages of a publisher not yet named
@@ -94,7 +98,7 @@ class RecorderNode:
             if name in topics.PER_SAMPLE_TOPICS:
                 self.tags[name] = []
             if name in owner:
-                self.peers[name] = PeerFilter(name, owner[name])
+                self.peers[name] = PeerFilter(name, owner[name], *also.get(name, ()))
             self.callbacks[name] = self._callback(name)
             sub = node.create_subscription(message_class(type_name), name, self.callbacks[name],
                                            qos, raw=True)
