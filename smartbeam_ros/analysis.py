@@ -75,6 +75,7 @@ class Run:
     # Timed parameter changes, in order: {'t': s, 'k': sample where it took effect,
     # 'node': owning node, 'name': parameter, 'value': new value}.
     events: list = field(default_factory=list, repr=False)
+    segments: list = field(default_factory=list, repr=False)   # metrics between switches
 
     @property
     def samples(self) -> int:
@@ -90,7 +91,8 @@ class Run:
                 'damaged': self.damaged, 'complete': self.complete, 'problems': list(self.problems),
                 'mode': self.mode,
                 'sample_rate': self.sample_rate, 'samples': self.samples, 'time_base': self.time_base,
-                'realtime': jsonable(self.realtime), 'events': jsonable(self.events)}
+                'realtime': jsonable(self.realtime), 'events': jsonable(self.events),
+                'segments': jsonable(self.segments)}
 
 
 @dataclass
@@ -198,11 +200,13 @@ def settling_window_of(cfg: dict) -> float | None:
 
 
 def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: dict | None,
-                       truncated: bool, problems: list[Problem], damaged: bool = False) -> Run:
+                       truncated: bool, problems: list[Problem], damaged: bool = False,
+                       changes: list[dict] | None = None) -> Run:
     """A Run from a recording: ``tagged`` {topic: bag.arrays.Tagged} with at least the modal
     state and the actuator voltages, ``dims`` the modal state's data layout, ``cfg`` the stored
     run configuration, ``status`` the plant's final status, ``truncated``/``damaged`` what the
-    bag reader says. Raises Unusable; appends warnings."""
+    bag reader says, ``changes`` the parameter-change records (topics.parse_parameter_change).
+    Raises Unusable; appends warnings."""
     from . import completeness
     from .metrics import compute_metrics
 
@@ -281,12 +285,92 @@ def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: d
     else:
         complete, why = None, ['recorded without sample tags (an older recording): completeness '
                                'cannot be checked']
+    run_id = next(iter(set(ms.run))) if ms.tagged and len(set(ms.run)) == 1 else None
+    events = switches(changes or [], run_id, rate)
+    if complete is not None:
+        late = event_problems(cfg.get('events'), events, mode)
+        if late:
+            complete, why = False, why + late
     controller = cfg.get('controller')
+    switched = [str(e['value']) for e in events if e['name'] == 'controller_type']
+    if controller and switched:
+        controller = ' -> '.join([str(controller)] + switched)   # a switched run is not one law
     disturbance = cfg.get('disturbance') if isinstance(cfg.get('disturbance'), str) else dist.get('kind')
-    return Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
-               metrics=metrics, truncated=truncated, mode=mode, sample_rate=rate,
-               time_base=time_base, t=t, q=q, v_a=v_a, config=cfg, complete=complete, problems=why,
-               status=status, v_command=v_command, damaged=damaged)
+    run = Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
+              metrics=metrics, truncated=truncated, mode=mode, sample_rate=rate,
+              time_base=time_base, t=t, q=q, v_a=v_a, config=cfg, complete=complete, problems=why,
+              status=status, v_command=v_command, damaged=damaged, events=events)
+    if events and time_base.startswith('sample index'):
+        run.segments = segment_metrics(run, dist, vlim, v_command, settling_window_of(cfg))
+    return run
+
+
+def switches(changes: list[dict], run_id: str | None, rate: float | None) -> list[dict]:
+    """The run's parameter switches from its change records: one entry per parameter, in
+    sample order. A record at sample 0 is the run's starting configuration, not a switch."""
+    out = []
+    for rec in changes:
+        if run_id is not None and rec.get('run') != run_id:
+            continue
+        if rec['k'] < 1:
+            continue
+        for name, value in rec['set'].items():
+            out.append({'t': rec['k'] / rate if rate else None, 'k': rec['k'], 'node': rec['node'],
+                        'name': name, 'value': value})
+    return sorted(out, key=lambda e: (e['k'], e['node'], e['name']))
+
+
+def event_problems(scheduled, events: list[dict], mode: str | None) -> list[str]:
+    """Scheduled events (the run configuration's) against the recorded switches. In lockstep
+    and in-process each must have taken effect at its sample exactly; in real time it must
+    have taken effect (where is reported by the switch itself)."""
+    if not isinstance(scheduled, list):
+        return []
+    problems = []
+    exact = mode in INDEXED_MODES
+    for item in scheduled:
+        if not isinstance(item, dict) or not isinstance(item.get('set'), dict):
+            continue
+        for name, value in item['set'].items():
+            hits = [e for e in events if e['node'] == item.get('node') and e['name'] == name
+                    and e['value'] == value]
+            where = f"event at {item.get('at')} s ({item.get('node')}: {name}={value})"
+            if not hits:
+                problems.append(f'{where} is not in the recording (no parameter-change record)')
+            elif exact and not any(e['k'] == item.get('k') for e in hits):
+                problems.append(f"{where} took effect at sample {hits[0]['k']}, not at its sample "
+                                f"{item.get('k')}")
+    return problems
+
+
+def segment_metrics(run: Run, dist: dict, vlim, v_command, settling_window) -> list[dict]:
+    """The metrics between consecutive switches (and before the first, after the last)."""
+    from .metrics import compute_metrics
+    n = run.samples
+    bounds = sorted({0, n} | {e['k'] for e in run.events if 0 < e['k'] < n})
+    out = []
+    for lo, hi in zip(bounds, bounds[1:]):
+        if hi - lo < 2:
+            continue
+        label = '; '.join(f"{e['name']}={_value_text(e['value'])}" for e in run.events if e['k'] == lo)
+        vc = v_command[lo:hi] if v_command is not None else run.v_a[lo:hi]
+        try:
+            metrics = compute_metrics(run.t[lo:hi], run.q[lo:hi], vc, dist, vlim,
+                                      v_applied=run.v_a[lo:hi] if v_command is not None else None,
+                                      settling_window=settling_window)
+        except (ValueError, TypeError, KeyError):
+            continue
+        out.append({'from_k': lo, 'to_k': hi, 't_start': float(run.t[lo]),
+                    't_end': float(run.t[hi - 1]), 'after': label or 'start', 'metrics': metrics})
+    return out
+
+
+def _value_text(value) -> str:
+    if isinstance(value, float):
+        return f'{value:g}'
+    if isinstance(value, list):
+        return '[' + ', '.join(_value_text(v) for v in value) + ']'
+    return str(value)
 
 
 def one_line(exc: BaseException) -> str:
@@ -303,6 +387,20 @@ def markdown_table(runs: Iterable[Run]) -> str:
                          + [numbers(r.metrics.get(key), ', ', 3) for key, _ in METRIC_COLUMNS]
                          + ['yes' if r.truncated else 'no', 'yes' if r.damaged else 'no',
                             _complete_cell(r)] for r in runs))
+
+
+def segments_table(runs: Iterable[Run]) -> str:
+    """One row per segment between parameter switches, for the runs that have switches."""
+    rows = []
+    for r in runs:
+        for seg in r.segments:
+            rows.append([os.path.basename(os.path.normpath(r.bag)), seg['after'],
+                         f"{seg['t_start']:.3f} .. {seg['t_end']:.3f}"]
+                        + [numbers(seg['metrics'].get(key), ', ', 3) for key, _ in METRIC_COLUMNS])
+    if not rows:
+        return ''
+    head = ['bag', 'from the switch', 't (s)'] + [label for _, label in METRIC_COLUMNS]
+    return _table(head, rows)
 
 
 def _complete_cell(r: Run) -> str:
@@ -386,6 +484,9 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
     with open(md_path, 'w', encoding='utf-8') as f:
         f.write('# Run metrics\n\n')
         f.write(markdown_table(runs))
+        if any(r.segments for r in runs):
+            f.write('\n## Between parameter switches\n\n')
+            f.write(segments_table(runs))
         f.write('\nPer-mode values are listed mode 1 first; per-actuator values actuator 1 first.\n\n')
         for key, text in DEFINITIONS.items():
             f.write(f'- `{key}`: {text}\n')

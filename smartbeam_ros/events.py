@@ -130,6 +130,9 @@ def schedule(events: Sequence[Event], views: Mapping[str, Mapping[str, Any]], ra
     for event in events:
         where = f'event at {event.at:g} s'
         k = int(round(event.at * rate))
+        if k < 1:
+            raise ConfigError(f'{where} is at sample 0, the start of the run; allowed: 0 < T < '
+                              'duration (a starting value is set with -p or params)')
         if k >= n_steps:
             raise ConfigError(f'{where} is at or after the end of the run (sample {k} of '
                               f'{n_steps}); allowed: 0 <= T < duration')

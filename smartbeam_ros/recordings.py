@@ -71,7 +71,7 @@ def write_simulation_bag(result, out_dir: str, run_config: dict, overwrite: bool
     """
     from rclpy.serialization import serialize_message
     from .msgs import make_array
-    from .qos import data_qos  # the offer the graph's publishers make
+    from .qos import data_qos, events_qos  # the offers the graph's publishers make
 
     K = len(result.t)
     rate = float(result.rate)
@@ -100,10 +100,19 @@ def write_simulation_bag(result, out_dir: str, run_config: dict, overwrite: bool
             templates[name] = make_array(rows[name][0] if K else [0.0] * dims[0][2],
                                          dims + [(topics.sample_label(0, run), 1, 1)])
 
+    # The switches, as controller_node and disturbance_node announce them: at the sample each
+    # change took effect (the in-process loop applies it exactly there).
+    from std_msgs.msg import String
+    announced: dict[int, list] = {}
+    for item in config.get('events') or ():
+        text = topics.parameter_change_message(item['node'], run, item['k'], item['set'])
+        announced.setdefault(int(item['k']), []).append(serialize_message(String(data=text)))
+
     qos = data_qos()
     with BagWriter(out_dir, metadata=config, overwrite=overwrite, **writer_options) as writer:
         for name in templates:
             writer.add_topic(name, topics.TOPIC_TYPES[name], qos=qos)
+        writer.add_topic(topics.PARAMETER_CHANGES, topics.STRING, qos=events_qos())
         tags = {name: msg.layout.dim[-1] for name, msg in templates.items()}
         for k in range(K):
             stamp = sample_time_ns(k, rate)
@@ -112,6 +121,8 @@ def write_simulation_bag(result, out_dir: str, run_config: dict, overwrite: bool
                 msg.data = rows[name][k]
                 tags[name].label = label
                 writer.write(name, serialize_message(msg), stamp, stamp)
+            for data in announced.get(k, ()):
+                writer.write(topics.PARAMETER_CHANGES, data, stamp, stamp)
         writer.add_metadata('plant_status', simulation_status(result, run))
     return writer.path
 
@@ -179,7 +190,24 @@ def load_run(path: str, problems: list[Problem]):
     # a damaged chunk behind an intact index is found while reading
     problems += [Problem(path, w, False) for w in reader.warnings[seen:]]
     return run_from_recording(path, cfg, tagged, dims, status, reader.truncated, problems,
-                              damaged=reader.damaged)
+                              damaged=reader.damaged, changes=parameter_changes(reader))
+
+
+def parameter_changes(reader) -> list[dict]:
+    """The parameter-change records of a bag (topics.PARAMETER_CHANGES), in log order."""
+    if reader.topics.get(topics.PARAMETER_CHANGES) != topics.STRING:
+        return []
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import String
+    out = []
+    for _, data, _, _ in reader.messages([topics.PARAMETER_CHANGES]):
+        try:
+            body = topics.parse_parameter_change(deserialize_message(data, String).data)
+        except Exception:  # noqa: BLE001 - not a String: not a record
+            body = None
+        if body is not None:
+            out.append(body)
+    return out
 
 
 def analyze_bags(paths: Iterable[str], out_dir: str | None = None,

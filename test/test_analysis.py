@@ -106,7 +106,8 @@ def test_simulation_bag_with_rosbags_and_mcap_ros2(study):
 
     with Reader(Path(path)) as reader:
         assert {c.topic: (c.msgtype, c.msgcount) for c in reader.connections} == {
-            t: (topics.FLOAT_ARRAY, len(stamps)) for t in expected}
+            **{t: (topics.FLOAT_ARRAY, len(stamps)) for t in expected},
+            topics.PARAMETER_CHANGES: (topics.STRING, 0)}   # a run without switches
         qos = {c.topic: c.ext.offered_qos_profiles[0] for c in reader.connections}
         assert all(q.reliability.name == 'RELIABLE' for q in qos.values())
 

@@ -34,7 +34,7 @@ def register(subparsers):
 def run(args) -> int:
     """Handler: 0 when every bag was usable, 2 otherwise, 1 when the outputs could not be
     written; problems go to stderr, one line each."""
-    from ..analysis import markdown_table
+    from ..analysis import markdown_table, segments_table
     from ..outputs import OutputDir, relocate
     from ..recordings import analyze_bags
 
@@ -63,6 +63,9 @@ def run(args) -> int:
     else:
         if result.runs:
             sys.stdout.write(markdown_table(result.runs))
+            segments = segments_table(result.runs)
+            if segments:
+                sys.stdout.write('\nBetween parameter switches:\n' + segments)
         for path in result.outputs:
             print(f'wrote {path}')
     return result.exit_code
