@@ -13,6 +13,7 @@ study:
   mode: lockstep
   rate: 1000.0
   duration: 4.0
+  claims: paper                  # judge the paper's two claims (PSMC+AAC vs PD)
   runs:
     - {controller: 'off', disturbance: impulse_10n}
     - {controller: pd, disturbance: impulse_10n}

@@ -1,6 +1,6 @@
 # The paper's comparison (section 3): open loop, PD and PSMC+AAC, each under
 # the 1 N / 1 s impulse and the 0.5 N / 20 Hz sine, through the ROS 2 graph in
-# lockstep at 1 kHz. Schema: smartbeam_ros/study.py (module docstring).
+# lockstep at 1 kHz. Schema: smartbeam_ros/study/spec.py (module docstring).
 #
 # Duration 3 s per run (3000 lockstep steps): the impulse ends at 1 s and the
 # closed loops settle within 0.1 s after it (2 % band); 2 s of free decay
@@ -18,6 +18,7 @@ study:
   mode: lockstep
   rate: 1000.0
   duration: 3.0
+  claims: paper                  # judge the paper's two claims (PSMC+AAC vs PD)
   runs:
     - {controller: 'off', disturbance: impulse}
     - {controller: pd, disturbance: impulse}

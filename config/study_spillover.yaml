@@ -12,6 +12,7 @@ study:
   mode: lockstep
   rate: 1000.0
   duration: 3.0
+  claims: paper                  # judge the paper's two claims (PSMC+AAC vs PD)
   runs:
     - {controller: 'off', disturbance: impulse}
     - {controller: pd, disturbance: impulse}

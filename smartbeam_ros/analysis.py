@@ -24,12 +24,12 @@ import math
 import os
 import re
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
 
 from . import topics
-from .formatting import jsonable, markdown_table as _table, numbers
+from .formatting import jsonable, markdown_table as _table, numbers, short_value
 
 METRIC_COLUMNS = (
     ('q_peak', 'q peak'), ('q_rms', 'q RMS'), ('settling_time_s', 'settling (s)'),
@@ -421,6 +421,30 @@ def _model_params(cfg: dict) -> dict | None:
     return {k: v for k, v in plant.items() if k in MODEL_PARAMS} or None
 
 
+def run_labels(runs: Sequence[Run]) -> list[str]:
+    """A legend label per run that says what tells it apart from the others: the controller,
+    then the parameters that differ between runs of the same controller, else the bag's name."""
+    from .plots import controller_label
+    labels = []
+    for r in runs:
+        same = [o for o in runs if o.controller == r.controller]
+        parts = [controller_label(r.controller)]
+        if len(same) > 1:
+            diffs = []
+            for view in ('controller_params', 'disturbance_params', 'plant'):
+                mine = (r.config or {}).get(view) or {}
+                for name, value in mine.items():
+                    if any(((o.config or {}).get(view) or {}).get(name) != value for o in same) \
+                            and name not in ('duration', 'run_id'):
+                        diffs.append(f'{name}={short_value(value)}')
+            parts += diffs[:3]
+        labels.append(', '.join(parts))
+    for i, label in enumerate(labels):
+        if labels.count(label) > 1:
+            labels[i] = f'{label} ({os.path.basename(os.path.normpath(runs[i].bag))})'
+    return labels
+
+
 def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
                   final_dir: str | None = None) -> None:
     """metrics.md, metrics.json and PNG figures into ``out_dir`` (created).
@@ -445,7 +469,8 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
         groups.setdefault(r.disturbance, []).append(r)
     for dist, members in groups.items():
         series = [{'t': r.t, 'q': r.q, 'v_a': r.v_a, 'controller': r.controller, 'bag': r.bag,
-                   'truncated': r.truncated} for r in members]
+                   'truncated': r.truncated, 'label': label}
+                  for r, label in zip(members, run_labels(members))]
         unit = _q_unit(members[0].config)
         result.outputs.append(shown(plots.modal_displacement_figure(
             series, os.path.join(out_dir, f'modal_displacement_{_safe(dist)}.png'), dist, unit)))

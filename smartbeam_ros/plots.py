@@ -19,6 +19,7 @@ from matplotlib.figure import Figure
 
 CONTROLLER_LABELS = {'off': 'open loop (off)', 'pd': 'PD', 'psmc_aac': 'PSMC+AAC'}
 CONTROLLER_ORDER = ('off', 'pd', 'psmc_aac')
+_LINESTYLES = ('-', (0, (5, 3)), (0, (1, 2)), (0, (6, 2, 1, 2)))
 
 
 def controller_label(name: str) -> str:
@@ -48,11 +49,16 @@ def time_series_figure(series: Sequence[dict], key: str, path: str, title: str,
     n = max(np.asarray(s[key]).reshape(len(s['t']), -1).shape[1] for s in series)
     fig = Figure(figsize=(8.0, 2.4 * n + 0.8), layout='constrained')
     axes = fig.subplots(n, 1, sharex=True, squeeze=False)[:, 0]
-    for s in series:
+    for j, s in enumerate(series):
         y = np.asarray(s[key]).reshape(len(s['t']), -1)
-        label = controller_label(s['controller']) + (' (truncated)' if s.get('truncated') else '')
+        label = (s.get('label') or controller_label(s['controller'])) + \
+            (' (truncated)' if s.get('truncated') else '')
+        # Distinct dashes, so a curve drawn exactly over another (PD and an unsaturated
+        # PSMC+AAC) still shows.
+        style = _LINESTYLES[j % len(_LINESTYLES)]
         for i in range(y.shape[1]):
-            axes[i].plot(s['t'], y[:, i], linewidth=0.9, label=label)
+            axes[i].plot(s['t'], y[:, i], linewidth=0.9 if j == 0 else 1.3, linestyle=style,
+                         label=label)
     for i, ax in enumerate(axes):
         ax.set_ylabel(ylabel.format(i=i + 1))
         ax.set_title(f'{column_name} {i + 1}', fontsize='medium')

@@ -181,6 +181,9 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
     for name in cli:
         if name not in known:
             raise ConfigError(f'unknown parameter {name}')
+        # Named as what it is (an override), not after the parameter files.
+        spec = next(table[name] for table in specs.values() if name in table)
+        cli[name] = spec.validate(cli[name], 'override')
 
     views: dict[str, dict[str, Any]] = {}
     for node, table in specs.items():

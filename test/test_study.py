@@ -188,6 +188,7 @@ study:
   mode: lockstep
   rate: 1000.0
   duration: 0.4
+  claims: paper
   runs:
     - {controller: 'off', disturbance: sine}
     - {controller: pd, disturbance: sine}
@@ -458,3 +459,91 @@ def test_spillover_summary():
     v = st.evaluate_claims(rows)
     assert v['claim2']['reproduced'] is True
     assert v['claim1']['results'][0]['outcome'] == 'comparable'
+
+
+# ------------------------------------------------------------------ params, sweeps, events
+SWEEP = """
+study:
+  name: kd_sweep
+  params_files: [beam.yaml, plant.yaml]
+  duration: 0.4
+  params: {aac.q: [5.0]}
+  sweep:
+    pd.kd: [[50.0], [100.0]]
+    disturbance.impulse.peak: {from: 1.0, to: 2.0, num: 2}
+  runs:
+    - {controller: pd, disturbance: impulse}
+    - {controller: psmc_aac, disturbance: impulse, params: {psmc.u: [0.5]},
+       events: [{at: 0.2, set: {controller_type: pd}}], name: switched}
+"""
+
+
+def test_a_sweep_repeats_every_run_per_point_and_the_report_says_what_differs(capsys, tmp_path):
+    import numpy as np
+    from smartbeam_ros.bag import BagReader
+    from smartbeam_ros import topics
+    path = tmp_path / 'study_kd.yaml'
+    path.write_text(SWEEP)
+    study = st.load_study(str(path))
+    assert [r.name for r in study.runs] == [
+        'pd_impulse_pd.kd-50_disturbance.impulse.peak-1', 'pd_impulse_pd.kd-50_disturbance.impulse.peak-2',
+        'pd_impulse_pd.kd-100_disturbance.impulse.peak-1', 'pd_impulse_pd.kd-100_disturbance.impulse.peak-2',
+        'switched_pd.kd-50_disturbance.impulse.peak-1', 'switched_pd.kd-50_disturbance.impulse.peak-2',
+        'switched_pd.kd-100_disturbance.impulse.peak-1', 'switched_pd.kd-100_disturbance.impulse.peak-2']
+    out = tmp_path / 'out'
+    code, _, err = smartbeam(['study', '--study', str(path), '--out', str(out), '--in-process'], capsys)
+    assert code == 0, err
+    report = (out / 'report.md').read_text()
+    summary = json.loads((out / 'study.json').read_text())
+    # No claims asked for: no verdict, no paper.
+    assert summary['verdict'] is None and 'Verdict' not in report and 'reproducing' not in report
+    # A column per swept parameter, and the switches.
+    header = next(line for line in report.splitlines() if line.startswith('| run |'))
+    assert '`pd.kd`' in header and '`disturbance.impulse.peak`' in header and 'switches' in header
+    assert '0.2 s controller_type=pd' in report and 'Between parameter switches' in report
+    # Each bag ran with its point's values, the study's params and the run's own.
+    for run in summary['runs']:
+        cfg = BagReader(str(out / run['bag'])).metadata
+        assert cfg['controller_params']['pd.kd'] == run['point']['pd.kd']
+        assert cfg['disturbance_params']['disturbance.impulse.peak'] == run['point']['disturbance.impulse.peak']
+        assert cfg['controller_params']['aac.q'] == [5.0]
+        assert (cfg['controller_params']['psmc.u'] == [0.5]) == run['name'].startswith('switched')
+        _, h = BagReader(str(out / run['bag'])).arrays(topics.DISTURBANCE)
+        assert np.max(h) == run['point']['disturbance.impulse.peak']   # the pulse, at its height
+    switched = [r for r in summary['runs'] if r['name'].startswith('switched')]
+    assert all([(e['k'], e['name'], e['value']) for e in r['events']] == [(200, 'controller_type', 'pd')]
+               for r in switched)
+    # The legends say what differs: the four PD runs of one disturbance group differ in pd.kd.
+    from smartbeam_ros.analysis import run_labels
+    from smartbeam_ros.recordings import analyze_bags
+    pd_runs = analyze_bags([str(out / r['bag']) for r in summary['runs'] if r['name'].startswith('pd_')]).runs
+    labels = run_labels(pd_runs)
+    assert len(set(labels)) == 4 and all(l.startswith('PD, ') and 'pd.kd=' in l for l in labels)
+
+
+@pytest.mark.parametrize('body, words', [
+    ('  sweep: {pd.kd: []}\n', ['pd.kd', 'empty']),
+    ('  sweep: {pd.kd: {from: 1, to: 2}}\n', ['pd.kd', 'num']),
+    ('  claims: yes_please\n', ['claims', 'paper']),
+    ('  params: [1, 2]\n', ['params', 'mapping']),
+    ('  params: {pd.kdd: [1.0]}\n', ['unknown parameter pd.kdd']),
+    ('  sweep: {beam.lenght: [0.5]}\n', ['unknown parameter beam.lenght']),
+])
+def test_bad_params_sweeps_and_claims_are_one_line_errors(capsys, tmp_path, body, words):
+    path = tmp_path / 'study_bad.yaml'
+    path.write_text('study:\n  params_files: [beam.yaml, plant.yaml]\n' + body
+                    + "  runs:\n    - {controller: pd, disturbance: impulse}\n")
+    code, _, err = smartbeam(['study', '--study', str(path), '--out', str(tmp_path / 'o'), '--in-process'],
+                             capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1, err
+    assert all(w in err for w in words), err
+    assert not (tmp_path / 'o').exists()
+
+
+def test_an_event_a_run_cannot_take_fails_the_study_before_it_starts(capsys, tmp_path):
+    path = tmp_path / 'study_ev.yaml'
+    path.write_text('study:\n  params_files: [beam.yaml, plant.yaml]\n  duration: 1.0\n  runs:\n'
+                    "    - {controller: pd, disturbance: impulse, events: [{at: 0.5, set: {beam.length: 0.4}}]}\n")
+    code, _, err = smartbeam(['study', '--study', str(path), '--out', str(tmp_path / 'o'), '--in-process'],
+                             capsys)
+    assert code == 2 and 'beam.length is read-only' in err and 'run pd_impulse' in err, err

@@ -29,7 +29,7 @@ def _pct(r) -> str:
 def explain(summary: dict, rows: list[dict]) -> None:
     """Add the prose study.json carries: each claim result's ``why`` and the
     ``summary`` of the mismatch and spillover findings."""
-    for claim in ('claim1', 'claim2'):
+    for claim in ('claim1', 'claim2') if summary.get('verdict') else ():
         for item in summary['verdict'][claim]['results']:
             item['why'] = claim_why(item, find(rows, 'psmc_aac', item['disturbance']))
     if summary.get('mismatch'):
@@ -126,16 +126,55 @@ def _dist_title(row) -> str:
     return str(kind)
 
 
+def differing_params(rows: list[dict]) -> list[str]:
+    """The parameters that tell runs of one controller preset and disturbance preset apart
+    (a sweep's axes, a run's own params): one column each in the table."""
+    names: list[str] = []
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault((r['controller_preset'], r['disturbance']), []).append(r)
+    for members in groups.values():
+        for r in members:
+            for name in r['params']:
+                values = [short_value(m['params'].get(name)) for m in members]
+                if len(set(values)) > 1 and name not in names:
+                    names.append(name)
+    return names
+
+
+def switches_text(events: list[dict]) -> str:
+    return '; '.join(f"{e['t']:g} s {e['name']}={short_value(e['value'])}" for e in events)
+
+
+def segments_table(rows: list[dict]) -> str:
+    """Each switched run's metrics from its start and from every switch on."""
+    head = ['run', 'from', 't (s)', 'q_peak', 'q_rms', 'v_rms (V)']
+    body = []
+    for r in rows:
+        for seg in r.get('segments') or ():
+            m = seg['metrics']
+            body.append([r['name'], seg['after'], f"{seg['t_start']:.3f} .. {seg['t_end']:.3f}",
+                         numbers(m['q_peak']), numbers(m['q_rms']), numbers(m['v_rms'])])
+    return markdown_table(head, body)
+
+
 def metrics_table(rows: list[dict]) -> str:
-    """The study's table: one row per run, per-mode values 'mode 1 / mode 2 / ...'."""
-    head = ['run', 'controller', 'disturbance', 'q_peak', 'q_rms', 'settling (s)',
-            'steady-state amp.', 'v_peak (V)', 'v_rms (V)']
+    """The study's table: one row per run, per-mode values 'mode 1 / mode 2 / ...', a column
+    for every parameter that differs between runs of the same presets, and the switches."""
+    extra = differing_params(rows)
+    switched = any(r.get('events') for r in rows)
+    head = (['run', 'controller', 'disturbance'] + [f'`{n}`' for n in extra]
+            + (['switches'] if switched else [])
+            + ['q_peak', 'q_rms', 'settling (s)', 'steady-state amp.', 'v_peak (V)', 'v_rms (V)'])
     body = []
     for r in rows:
         m = r['metrics']
         transient = r['disturbance_info'].get('end_time') is not None
-        body.append([r['name'], CONTROLLER_NAMES.get(r['controller'], r['controller']), r['disturbance'],
-                     numbers(m['q_peak']), numbers(m['q_rms']),
+        cells = [short_value(r['params'].get(n)) if n in r['params'] else '-' for n in extra]
+        if switched:
+            cells.append(switches_text(r.get('events') or []) or '-')
+        body.append([r['name'], CONTROLLER_NAMES.get(r['controller'], r['controller']), r['disturbance']]
+                    + cells + [numbers(m['q_peak']), numbers(m['q_rms']),
                      numbers(m['settling_time_s']) if transient else 'n/a',
                      'n/a' if transient else numbers(m['steady_state_amplitude']),
                      numbers(m['v_peak']), numbers(m['v_rms'])])
@@ -195,8 +234,11 @@ def render_report(summary: dict, rows: list[dict]) -> str:
     out: list[str] = []
     w = out.append
     w(f'# {st["title"]}\n')
-    w(f'Study `{st["name"]}` ({short_path(st["path"])}) of smartbeam_ros, reproducing the comparison of '
-      f'{PAPER_REFERENCE}, paper Section 3.\n')
+    if v is not None:
+        w(f'Study `{st["name"]}` ({short_path(st["path"])}) of smartbeam_ros, reproducing the '
+          f'comparison of {PAPER_REFERENCE}, paper Section 3.\n')
+    else:
+        w(f'Study `{st["name"]}` ({short_path(st["path"])}) of smartbeam_ros.\n')
     if st['description']:
         w(st['description'] + '\n')
     execution = ('through the ROS 2 graph (plant_node, controller_node, disturbance_node and '
@@ -209,8 +251,9 @@ def render_report(summary: dict, rows: list[dict]) -> str:
       f'Started {summary["started_utc"]}. Every bag is in this directory (`<run>/`); '
       f'all numbers are also in `{STUDY_JSON}`, the analysis table in `metrics.md`.\n')
 
-    w('## Verdict on the paper\'s claims\n')
-    for key, label in (('claim1', 'Claim 1'), ('claim2', 'Claim 2')):
+    if v is not None:
+        w('## Verdict on the paper\'s claims\n')
+    for key, label in (('claim1', 'Claim 1'), ('claim2', 'Claim 2')) if v is not None else ():
         c = v[key]
         w(f'**{label}** - {c["text"]}: {_verdict_word(c["reproduced"])}.')
         w(f'Criterion: {c["criterion"]}.\n')
@@ -260,11 +303,18 @@ def render_report(summary: dict, rows: list[dict]) -> str:
                      f'({"stable" if rho < 1 else "UNSTABLE"})' if rho is not None else '') + '.')
         w('')
 
+    if st.get('sweep'):
+        axes = '; '.join(f'`{k}` over {", ".join(short_value(x) for x in vals)}'
+                         for k, vals in st['sweep'].items())
+        w(f'Sweep: every run once per combination of {axes} ({len(rows)} runs).\n')
     w('## Metrics\n')
     w('Per-mode values are listed mode 1 / mode 2 / ...; per-actuator values actuator 1 / 2. '
       'Modal coordinates are the plant\'s (mass-normalised: q in m kg^1/2). '
       'Settling time for the transient (impulse) runs, steady-state amplitude for the persistent (sine) runs.\n')
     w(metrics_table(rows))
+    if any(r.get('segments') for r in rows):
+        w('### Between parameter switches\n')
+        w(segments_table(rows))
     for key, text in DEFINITIONS.items():
         w(f'- `{key}`: {text}')
     w('')

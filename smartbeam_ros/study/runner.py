@@ -116,7 +116,7 @@ def _run(study: Study, cfgs, work: str, out: str, domain_id, in_process: bool, s
         'wall_time_s': None,
         'thresholds': verdicts.thresholds(),
         'runs': [findings.public(r) for r in rows],
-        'verdict': verdicts.evaluate_claims(rows),
+        'verdict': verdicts.evaluate_claims(rows) if study.claims == 'paper' else None,
         'mismatch': findings.model_mismatch(rows),
         'spillover': findings.spillover(rows),
         'figures': [os.path.relpath(p, out) for p in analysis.outputs if p.endswith('.png')],

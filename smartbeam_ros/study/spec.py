@@ -11,11 +11,18 @@ A study is a YAML file (shipped ones: ``config/study_<name>.yaml``, so
       mode: lockstep                   # optional (lockstep | realtime), default from the files
       rate: 1000.0                     # optional, Hz, default from the files
       duration: 3.0                    # optional, s, default for every run (3.0)
+      params: {aac.q: [5.0]}           # optional, for every run, as -p NAME:=VALUE
+      sweep:                           # optional: every run once per combination of the axes
+        pd.kd: [50.0, 100.0]           #   a list of values (as -p writes them) ...
+        psmc.u: {from: 0.1, to: 1.0, num: 3, scale: log}   # ... or a range (axes.py)
+      claims: paper                    # optional: judge the paper's two claims (verdicts.py)
       runs:                            # one bag each, run in this order
         - controller: pd               # preset: controller_<name>.yaml
           disturbance: impulse         # preset: disturbance_<name>.yaml
           duration: 3.0                # optional, s
           params_files: [extra.yaml]   # optional, after the presets
+          params: {pd.kd: [50.0]}      # optional, after the files and the study's params
+          events: [{at: 1.5, set: {controller_type: psmc_aac}}]   # optional, timed changes
           name: pd_impulse             # optional, default <controller>_<disturbance>; the bag is OUT/<name>
 
 Unknown keys are errors (a typo must not silently change a study). Relative
@@ -24,15 +31,17 @@ config directory (``locations.config_dir``). Each run's parameter files are, in
 order (later files win, as repeated ``--params-file``): the study's
 ``params_files``, ``controller_<c>.yaml``, ``disturbance_<d>.yaml``, the run's
 ``params_files``; ``rate``, ``mode`` and ``duration`` then apply to every node
-that has them (like the command line's options). Preset names are the files
-that exist: an unknown one is a one-line error listing the allowed names.
+that has them (like the command line's options), then the study's ``params``,
+the run's ``params`` and the sweep point's values. A sweep run is named
+``<run>_<NAME>-<value>...`` after its point. Preset names are the files that
+exist: an unknown one is a one-line error listing the allowed names.
 """
 from __future__ import annotations
 
 import math
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 from ..locations import config_dir, preset_names
@@ -49,8 +58,10 @@ REPORT = 'report.md'
 STUDY_JSON = 'study.json'
 FAILED = 'FAILED'
 
-_STUDY_KEYS = ('name', 'title', 'description', 'params_files', 'mode', 'rate', 'duration', 'runs')
-_RUN_KEYS = ('controller', 'disturbance', 'duration', 'params_files', 'name')
+_STUDY_KEYS = ('name', 'title', 'description', 'params_files', 'mode', 'rate', 'duration', 'params',
+               'sweep', 'claims', 'runs')
+_RUN_KEYS = ('controller', 'disturbance', 'duration', 'params_files', 'params', 'events', 'name')
+CLAIMS = ('paper',)
 _NAME_RE = re.compile(r'^[A-Za-z0-9_.-]+$')
 
 
@@ -100,6 +111,9 @@ class RunSpec:
     disturbance: str         # preset name
     duration: float
     param_files: list[str]   # every file of the run, in order (absolute)
+    params: dict = field(default_factory=dict)   # -p values: study, run, then the sweep point
+    events: list = field(default_factory=list)   # events.Event
+    point: dict = field(default_factory=dict)    # the sweep point's values (empty: no sweep)
 
 
 @dataclass
@@ -113,13 +127,18 @@ class Study:
     rate: float | None
     duration: float
     runs: list[RunSpec]
+    claims: str | None = None
+    sweep: dict = field(default_factory=dict)    # axis name -> its values
 
     def to_dict(self) -> dict:
         return {'name': self.name, 'path': self.path, 'title': self.title,
                 'description': self.description, 'params_files': list(self.params_files),
                 'mode': self.mode, 'rate': self.rate, 'duration': self.duration,
+                'claims': self.claims, 'sweep': dict(self.sweep),
                 'runs': [{'name': r.name, 'controller': r.controller, 'disturbance': r.disturbance,
-                          'duration': r.duration, 'param_files': list(r.param_files)}
+                          'duration': r.duration, 'param_files': list(r.param_files),
+                          'params': dict(r.params), 'events': [e.to_dict() for e in r.events],
+                          'point': dict(r.point)}
                          for r in self.runs]}
 
 
@@ -138,6 +157,26 @@ def _file_list(value, what: str) -> list[str]:
     if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
         raise ConfigError(f'{what} = {value!r} is invalid; allowed: a list of file names')
     return list(value)
+
+
+def _params(value, what: str) -> dict:
+    if value is None:
+        return {}
+    if not isinstance(value, dict) or not all(isinstance(k, str) and k for k in value):
+        raise ConfigError(f'{what} = {value!r} is invalid; allowed: a mapping NAME: VALUE '
+                          '(values as -p writes them)')
+    return dict(value)
+
+
+def _point_name(point: dict) -> str:
+    def text(v):
+        if isinstance(v, float):
+            return f'{v:.4g}'
+        if isinstance(v, (list, tuple)):
+            return '-'.join(text(x) for x in v)
+        return str(v)
+    raw = '_'.join(f'{k}-{text(v)}' for k, v in point.items())
+    return re.sub(r'[^A-Za-z0-9_.-]+', '', raw.replace('+', ''))
 
 
 def _unknown(d: dict, allowed: Sequence[str], what: str) -> None:
@@ -168,6 +207,15 @@ def load_study(name_or_path: str) -> Study:
         raise ConfigError(f'{where}: mode {mode!r} is invalid; allowed: one of ' + ', '.join(MODES))
     rate = _positive(s['rate'], f'{where}: rate') if s.get('rate') is not None else None
     duration = _positive(s.get('duration', DEFAULT_RUN_DURATION), f'{where}: duration')
+    study_params = _params(s.get('params'), f'{where}: params')
+    claims = s.get('claims')
+    if claims is not None and claims not in CLAIMS:
+        raise ConfigError(f'{where}: claims {claims!r} is invalid; allowed: ' + ', '.join(CLAIMS)
+                          + ' (or no claims key)')
+    from ..axes import grid, parse_axes
+    from ..events import parse_event_list
+    sweep = parse_axes(s['sweep']) if s.get('sweep') is not None else {}
+    points = grid(sweep) if sweep else [{}]
     runs_raw = s.get('runs')
     if not isinstance(runs_raw, list) or not runs_raw:
         raise ConfigError(f'{where}: runs is missing or empty; allowed: a list of '
@@ -201,10 +249,19 @@ def load_study(name_or_path: str) -> Study:
         files = (common + [_find_file(f'{CONTROLLER_PRESET_PREFIX}{c}.yaml', dirs, rw),
                            _find_file(f'{DISTURBANCE_PRESET_PREFIX}{d}.yaml', dirs, rw)] + extra)
         dur = _positive(r['duration'], f'{rw}: duration') if r.get('duration') is not None else duration
-        runs.append(RunSpec(run_name, c, d, dur, files))
+        run_params = {**study_params, **_params(r.get('params'), f'{rw}: params')}
+        events = parse_event_list(r.get('events'), rw)
+        for point in points:
+            point_name = f'{run_name}_{_point_name(point)}' if point else run_name
+            if point and point_name in seen:
+                raise ConfigError(f'{rw}: sweep point {point!r} gives the run name {point_name!r} '
+                                  'twice; allowed: sweep values that differ in their first 4 digits')
+            seen.add(point_name)
+            runs.append(RunSpec(point_name, c, d, dur, files, {**run_params, **point}, events,
+                                dict(point)))
     return Study(name=name, path=path, title=str(s.get('title') or f'Study {name}'),
                  description=str(s.get('description') or '').strip(), params_files=common,
-                 mode=mode, rate=rate, duration=duration, runs=runs)
+                 mode=mode, rate=rate, duration=duration, runs=runs, claims=claims, sweep=sweep)
 
 
 def build_configs(study: Study) -> list:
@@ -214,7 +271,7 @@ def build_configs(study: Study) -> list:
     for r in study.runs:
         try:
             cfg = build_run_config(sample_rate=study.rate, duration=r.duration, mode=study.mode,
-                                   param_files=r.param_files)
+                                   param_files=r.param_files, overrides=r.params, events=r.events)
         except ConfigError as exc:
             raise ConfigError(f'study {study.name}, run {r.name}: {exc}') from None
         cfgs.append(cfg)
