@@ -66,7 +66,9 @@ def generate() -> str:
            '--write README.md` (a test checks that it is current). Doubles must be written as '
            'doubles in a parameter file (`1.0`, not `1`). Per-mode gain lists take 1 value '
            '(every mode) or one per mode. "while running": whether the parameter service of a running '
-           'node accepts a new value (`ros2 param set`); read-only ones are fixed at start-up.', '']
+           'node accepts a new value (`ros2 param set`); read-only ones are fixed at start-up; '
+           '"between runs" ones are fixed while a run is in progress (a graph that stays up '
+           'takes each run\'s values before the run starts).', '']
     for nodes, params in _groups(specs):
         if len(nodes) == 1:
             title = f'`{nodes[0]}`'
@@ -79,7 +81,7 @@ def generate() -> str:
         out.append('|---|---|---|---|---|---|')
         for s in params:
             out.append(f'| `{s.name}` | `{_cell(format_default(s.default))}` | {_cell(s.unit)} | '
-                       f'{_cell(s.allowed())} | {"read-only" if s.read_only else "adjustable"} | '
+                       f'{_cell(s.allowed())} | {"read-only" if s.read_only else "between runs" if s.between_runs else "adjustable"} | '
                        f'{_cell(s.description)} |')
         out.append('')
     return '\n'.join(out)

@@ -53,6 +53,10 @@ REALTIME_PRIORITY = ParamSpec('realtime_priority', 0, 'int',
                               low=0, high=98)
 
 PLANT_LOOP_PARAMS = spec_table([
+    ParamSpec('autostart', True, 'bool',
+              'true: start the run at once and exit after it (ros2 run with a duration); false: a '
+              'graph that stays up: each lifecycle activate (/plant_node/change_state) starts a run '
+              'with the parameters set then, and the node returns to inactive after it'),
     ParamSpec('mode', 'lockstep', 'string',
               'lockstep: the plant steps only when the controller and disturbance answered '
               '(simulated time on /clock); realtime: wall-clock timer, zero-order hold',
@@ -100,6 +104,10 @@ PLANT_LOOP_PARAMS = spec_table([
 # Changing the model or the loop of a running plant has no sensible meaning.
 PLANT_ADJUSTABLE = frozenset({'step_timeout', 'watchdog_timeout', 'progress_interval', 'release',
                               'hold_timeout'})
+# A run's own settings: a graph that stays up takes each run's values between runs.
+PLANT_BETWEEN_RUNS = frozenset({'duration', 'run_id', 'hold_before', 'wait_for_recorder',
+                                'start_timeout', 'start_settle', 'ack_timeout', 'max_command_age'})
+RECORDER_BETWEEN_RUNS = frozenset({'output', 'run_config', 'chunk_size', 'chunk_duration'})
 
 
 def peer_param(role: str, node: str) -> ParamSpec:
@@ -140,6 +148,10 @@ DISTURBANCE_LOOP_PARAMS = spec_table([
 ])
 
 RECORDER_PARAMS = spec_table([
+    ParamSpec('autostart', True, 'bool',
+              'true: record from start-up until the plant\'s run ends, then exit; false: a graph '
+              'that stays up: each lifecycle activate (/recorder_node/change_state) records one run '
+              'into output, and the node returns to inactive after it'),
     ParamSpec('output', '', 'string',
               'Bag directory to create (new or empty); empty: rosbag2_YYYY_MM_DD-HH_MM_SS in the '
               'working directory, as ros2 bag record names it'),
@@ -171,10 +183,19 @@ REPLAY_PARAMS = spec_table([
 ])
 
 
-def _read_only(table: dict[str, ParamSpec], adjustable=frozenset()) -> dict[str, ParamSpec]:
-    """The table with every parameter outside ``adjustable`` marked read-only."""
-    return {name: spec if name in adjustable else dataclasses.replace(spec, read_only=True)
-            for name, spec in table.items()}
+def _read_only(table: dict[str, ParamSpec], adjustable=frozenset(),
+               between_runs=frozenset()) -> dict[str, ParamSpec]:
+    """The table with every parameter outside ``adjustable`` and ``between_runs`` marked
+    read-only, and those in ``between_runs`` fixed while a run is in progress."""
+    out = {}
+    for name, spec in table.items():
+        if name in between_runs:
+            out[name] = dataclasses.replace(spec, read_only=False, between_runs=True)
+        elif name in adjustable:
+            out[name] = spec
+        else:
+            out[name] = dataclasses.replace(spec, read_only=True)
+    return out
 
 
 @lru_cache(maxsize=None)
@@ -189,7 +210,8 @@ def _tables() -> dict[str, dict[str, ParamSpec]]:
     return {
         PLANT_NODE: _read_only({**MODEL_PARAMS, **PLANT_IO_PARAMS, **node_common, **PLANT_LOOP_PARAMS,
                                 'peers.controller': PEER_CONTROLLER,
-                                'peers.disturbance': PEER_DISTURBANCE}, PLANT_ADJUSTABLE),
+                                'peers.disturbance': PEER_DISTURBANCE}, PLANT_ADJUSTABLE,
+                               PLANT_BETWEEN_RUNS | set(PLANT_IO_PARAMS)),
         # The control law and its gains can be switched on a running controller; its model cannot.
         CONTROLLER_NODE: {**_read_only({**MODEL_PARAMS, **node_common, **CONTROLLER_LOOP_PARAMS}),
                           **CONTROLLER_PARAMS},
@@ -199,7 +221,7 @@ def _tables() -> dict[str, dict[str, ParamSpec]]:
                                          'peers.plant': PEER_PLANT})},
         RECORDER_NODE: _read_only({'qos_depth': QOS_DEPTH, **RECORDER_PARAMS, 'peers.plant': PEER_PLANT,
                                    'peers.controller': PEER_CONTROLLER,
-                                   'peers.disturbance': PEER_DISTURBANCE}),
+                                   'peers.disturbance': PEER_DISTURBANCE}, between_runs=RECORDER_BETWEEN_RUNS),
         REPLAY_NODE: _read_only(REPLAY_PARAMS),
     }
 

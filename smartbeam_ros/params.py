@@ -88,6 +88,8 @@ class ParamSpec:
     choices: tuple[str, ...] | None = None
     min_len: int = 0
     read_only: bool = False
+    # Adjustable between runs of a graph that stays up, fixed while a run is in progress.
+    between_runs: bool = False
     extra: dict = field(default_factory=dict, compare=False, hash=False)
 
     def allowed(self) -> str:

@@ -156,7 +156,8 @@ def check_overrides(node_name: str, argv, specs: Mapping[str, ParamSpec]) -> Non
 
 
 # ------------------------------------------------------------------ changes
-def check_change(node_name: str, specs: Mapping[str, ParamSpec], name: str, value) -> Any:
+def check_change(node_name: str, specs: Mapping[str, ParamSpec], name: str, value,
+                 in_run: bool = False) -> Any:
     """The validated new value of ``name`` on a running node, or the one-line reason."""
     spec = specs.get(name)
     if spec is None:
@@ -167,12 +168,16 @@ def check_change(node_name: str, specs: Mapping[str, ParamSpec], name: str, valu
     if spec.read_only:
         raise ConfigError(f'{node_name}: parameter {name} is read-only while the node runs; '
                           'allowed: set it at start-up (--params-file or -p)')
+    if spec.between_runs and in_run:
+        raise ConfigError(f'{node_name}: parameter {name} is fixed while a run is in progress; '
+                          'allowed: set it between runs')
     return spec.validate_ros(value, node_name)
 
 
-def parameter_service(node, specs: Mapping[str, ParamSpec]):
+def parameter_service(node, specs: Mapping[str, ParamSpec], in_run: Callable[[], bool] | None = None):
     """The standard parameter services of ``node`` (created with start_parameter_services=False),
-    refusing in the project's words what rclpy would refuse in its own."""
+    refusing in the project's words what rclpy would refuse in its own; ``in_run`` says whether
+    a run is in progress (then "between runs" parameters are refused)."""
     from rcl_interfaces.msg import SetParametersResult
     from rclpy.parameter import Parameter
     from rclpy.parameter_service import ParameterService as RclpyService
@@ -182,7 +187,8 @@ def parameter_service(node, specs: Mapping[str, ParamSpec]):
     def precheck(msg) -> str | None:
         param = Parameter.from_parameter_msg(msg)
         try:
-            check_change(name, specs, param.name, plain(param.value))
+            check_change(name, specs, param.name, plain(param.value),
+                         bool(in_run and in_run()))
         except ConfigError as exc:
             return str(exc)
         return None
@@ -238,12 +244,54 @@ def install_validator(node, specs: Mapping[str, ParamSpec],
     return on_set
 
 
-def make_node(name: str, argv, specs: Mapping[str, ParamSpec]):
+def make_node(name: str, argv, specs: Mapping[str, ParamSpec],
+              in_run: Callable[[], bool] | None = None, lifecycle: bool = False):
     """An rclpy Node named ``name`` with the project's parameter services, its table declared
-    and its overrides checked; returns (node, values)."""
-    from rclpy.node import Node
+    and its overrides checked; returns (node, values). With ``lifecycle`` it is a managed node
+    (rclpy.lifecycle: /<name>/change_state, get_state, ...; see :class:`RunControl`)."""
     check_overrides(name, argv, specs)
-    node = Node(name, start_parameter_services=False)
+    if lifecycle:
+        node = _lifecycle_node_class()(name, start_parameter_services=False)
+    else:
+        from rclpy.node import Node
+        node = Node(name, start_parameter_services=False)
     values = declare_specs(node, specs)
-    node._smartbeam_parameter_service = parameter_service(node, specs)
+    node._smartbeam_parameter_service = parameter_service(node, specs, in_run)
     return node, values
+
+
+def _lifecycle_node_class():
+    from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
+
+    class RunNode(LifecycleNode):
+        """A managed node whose activate starts a run and deactivate ends it: the node object
+        sets ``on_activate_run`` / ``on_deactivate_run`` (returning None, or the reason the
+        transition fails)."""
+        on_activate_run = None
+        on_deactivate_run = None
+
+        def _hook(self, fn):
+            if fn is None:
+                return TransitionCallbackReturn.SUCCESS
+            reason = fn()
+            if reason:
+                self.get_logger().error(reason)
+                return TransitionCallbackReturn.FAILURE
+            return TransitionCallbackReturn.SUCCESS
+
+        def on_configure(self, state):
+            return TransitionCallbackReturn.SUCCESS
+
+        def on_activate(self, state):
+            return self._hook(self.on_activate_run)
+
+        def on_deactivate(self, state):
+            return self._hook(self.on_deactivate_run)
+
+        def on_cleanup(self, state):
+            return TransitionCallbackReturn.SUCCESS
+
+        def on_shutdown(self, state):
+            return TransitionCallbackReturn.SUCCESS
+
+    return RunNode

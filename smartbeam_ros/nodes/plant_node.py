@@ -82,26 +82,18 @@ class PlantNode:
         from ..model import BeamModel
 
         self.specs = plant_specs()
-        self.node, p = make_node(PLANT_NODE, argv, self.specs)
+        self.active = False      # a run is in progress (between-runs parameters are fixed)
+        self.node, p = make_node(PLANT_NODE, argv, self.specs, in_run=lambda: self.active,
+                                 lifecycle=True)
         node = self.node
         self.p = p
         self.model = BeamModel(p, source=PLANT_NODE)
         self.rate = p['sample_rate']
-        self.plant = DiscretePlant(self.model, self.rate, p, source=PLANT_NODE)
         self.N, self.Na, self.Ns = self.model.n_modes, self.model.n_actuators, self.model.n_sensors
-        self.n_steps = int(round(p['duration'] * self.rate)) if p['duration'] > 0 else None
         self.lockstep = p['mode'] == 'lockstep'
-        self.run = _run_id(p['run_id'])
-        self.holds = self._holds(p['hold_before'])
-        self.holding: int | None = None
-        self._held_at = 0.0
-        self._running_body: dict = {}
+        self.autostart = p['autostart']
         install_validator(node, self.specs, apply=self._apply)
-
-        self.k = 0
         self.exit_code = 0
-        self.done = False
-        self.final: dict | None = None
         qos = data_qos(p['qos_depth'] or (0 if self.lockstep else realtime_depth(self.rate)))
         self.sensor_pub = TaggedPublisher(node, topics.SENSOR,
                                           topics.layout(topics.SENSOR, n_sensors=self.Ns), qos)
@@ -113,17 +105,43 @@ class PlantNode:
         self._clock_msg = Clock()
         self.status_pub = node.create_publisher(String, topics.PLANT_STATUS, latched_qos())
         self._String = String
-        self.act = TaggedInput(node, topics.ACTUATOR, self.Na, p['peers.controller'])
-        self.dist = TaggedInput(node, topics.DISTURBANCE, 1, p['peers.disturbance'])
         self.act_sub = node.create_subscription(Float64MultiArray, topics.ACTUATOR, self._on_actuator,
                                                 qos, raw=True)
         self.dist_sub = node.create_subscription(Float64MultiArray, topics.DISTURBANCE,
                                                  self._on_disturbance, qos, raw=True)
         self.estop = EmergencyStop(node, self._on_estop, serve=True)
-        self.recorder_ready = not p['wait_for_recorder']
-        if p['wait_for_recorder']:
-            self.rec_sub = node.create_subscription(String, topics.RECORDER_STATUS, self._on_recorder,
-                                                    latched_qos())
+        self.recorder_status = None
+        self.rec_sub = node.create_subscription(String, topics.RECORDER_STATUS, self._on_recorder,
+                                                latched_qos())
+        self.runs = 0              # runs started by this process
+        self.start_requested = False
+        self._refused = None
+        self._new_run()
+        node.on_activate_run = self._on_activate
+        node.on_deactivate_run = self._on_deactivate
+        apply_realtime_priority(node, p['realtime_priority'])
+        node.get_logger().info(
+            f'{self.N} modes, {self.Na} actuators, {self.Ns} sensors, {p["mode"]} at {self.rate:g} Hz; '
+            + (f'run {self.run}; waiting for {p["peers.controller"]}, {p["peers.disturbance"]}'
+               + (' and recorder' if p['wait_for_recorder'] else '') if self.autostart else
+               'a graph that stays up: each lifecycle activate starts a run'))
+        self._rclpy = rclpy
+
+    def _new_run(self) -> None:
+        """Everything one run needs, from the current parameters: the beam at rest."""
+        p = self.p
+        self.plant = DiscretePlant(self.model, self.rate, p, source=PLANT_NODE)
+        self.n_steps = int(round(p['duration'] * self.rate)) if p['duration'] > 0 else None
+        self.run = _run_id(p['run_id'])
+        self.holds = self._holds(p['hold_before'])
+        self.holding: int | None = None
+        self._held_at = 0.0
+        self._running_body: dict = {}
+        self.k = 0
+        self.done = False
+        self.final: dict | None = None
+        self.act = TaggedInput(self.node, topics.ACTUATOR, self.Na, p['peers.controller'])
+        self.dist = TaggedInput(self.node, topics.DISTURBANCE, 1, p['peers.disturbance'])
         # lockstep: values by sample index
         self.act_steps = LockstepInput(topics.ACTUATOR, self.run)
         self.dist_steps = LockstepInput(topics.DISTURBANCE, self.run)
@@ -142,12 +160,37 @@ class PlantNode:
         self.watchdog_trips = 0
         self._loop_started = None
         self._t0_ns = None
-        apply_realtime_priority(node, p['realtime_priority'])
-        node.get_logger().info(
-            f'{self.N} modes, {self.Na} actuators, {self.Ns} sensors, {p["mode"]} at {self.rate:g} Hz, '
-            f'run {self.run}; waiting for {p["peers.controller"]}, {p["peers.disturbance"]}'
-            + (' and recorder' if p['wait_for_recorder'] else ''))
-        self._rclpy = rclpy
+
+    # ------------------------------------------------------------ runs on request (lifecycle)
+    def _on_activate(self) -> str | None:
+        """activate: start a run with the parameters set now (the reason when it cannot)."""
+        self._refused = self._activate_reason()
+        return self._refused
+
+    def _activate_reason(self) -> str | None:
+        if self.active:
+            return f'{PLANT_NODE}: run {self.run} is still in progress'
+        stop = self.estop.request
+        if stop is not None:
+            if stop.get('run') and stop.get('run') == self.run:
+                self.estop.rearm()   # the stop ended the run it was raised for
+            else:
+                return (f'{PLANT_NODE}: an emergency stop from {stop.get("source")} '
+                        f'({stop.get("reason")}) is latched; restart the node to run again')
+        try:
+            self._new_run()
+        except ConfigError as exc:
+            return str(exc)
+        self.active = True
+        self.start_requested = True
+        return None
+
+    def _on_deactivate(self) -> str | None:
+        """deactivate: end the run in progress (the safe stop); after a run it is the node's own."""
+        if self.active and not self.done:
+            self._safe_stop('stopped', 'stopped by lifecycle deactivate')
+        self.active = False
+        return None
 
     # ------------------------------------------------------------ parameters
     def _holds(self, ks) -> set[int]:
@@ -224,8 +267,16 @@ class PlantNode:
             self._try_advance()
 
     def _on_recorder(self, msg):
-        if msg.data.startswith('ready'):
-            self.recorder_ready = True
+        self.recorder_status = msg.data
+
+    @property
+    def recorder_ready(self) -> bool:
+        """The recorder reports ready for this run ('ready <run id>', or a bare 'ready' from a
+        recorder that does not know the run id)."""
+        if not self.p['wait_for_recorder']:
+            return True
+        words = (self.recorder_status or '').split()
+        return bool(words) and words[0] == 'ready' and (len(words) == 1 or words[1] == self.run)
 
     def _on_estop(self, request: dict):
         source = request.get('source') or 'unknown'
@@ -305,7 +356,7 @@ class PlantNode:
     def _safe_stop(self, state: str, reason: str):
         """Amplifier output to zero and the run ends: every end but a completed run (divergence,
         an emergency stop, a stop signal, a lost or foreign-shifted step, a silent peer)."""
-        if self.done:
+        if self.done or not self.active:
             return
         # The simulated beam stops here; a DAQ plant would write 0 V to its amplifier now.
         log = self.node.get_logger().info if reason in STOP_REASON else self.node.get_logger().error
@@ -401,7 +452,26 @@ class PlantNode:
 
     def spin(self):
         with FastSpinner(self.node, [self.act_sub, self.dist_sub]) as executor:
-            self._spin(executor)
+            self.node.trigger_configure()
+            if self.autostart:
+                self.node.trigger_activate()
+                if not self.start_requested:
+                    raise ConfigError(self._refused or f'{PLANT_NODE}: the run could not start')
+                self._spin(executor)
+                return
+            self._status('idle', runs=0)
+            while running(self.node):
+                executor.spin_once(0.05)
+                if not self.start_requested:
+                    continue
+                self._spin(executor)
+                self.start_requested = False
+                self.runs += 1
+                self.exit_code = 0   # a failed run is reported in its status; the node stays up
+                if self.active:
+                    self.node.trigger_deactivate()   # the run is over: back to inactive
+                if not running(self.node):
+                    break
 
     def _spin(self, executor):
         self._last_progress = time.monotonic()
@@ -416,7 +486,8 @@ class PlantNode:
                 self._linger(executor)
                 return
             executor.spin_once(0.05)
-        settle_end = time.monotonic() + self.p['start_settle']
+        # DDS matches each pair of endpoints once: on a graph that stays up only its first run waits.
+        settle_end = time.monotonic() + (self.p['start_settle'] if self.runs == 0 else 0.0)
         while running(self.node) and time.monotonic() < settle_end and not self.done:
             executor.spin_once(0.02)
         if not self.done and running(self.node):
@@ -537,7 +608,7 @@ class PlantNode:
         return self.v_hold
 
     def close(self):
-        if not self.done and self.node.context.ok():
+        if self.active and not self.done and self.node.context.ok():
             self._safe_stop('stopped', STOP_REASON[0] if STOP_REASON else 'stopped')
 
 

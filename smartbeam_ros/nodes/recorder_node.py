@@ -57,51 +57,40 @@ class RecorderNode:
         from ..msgs import message_class
 
         self.specs = recorder_specs()
-        self.node, p = make_node(RECORDER_NODE, argv, self.specs)
+        self.active = False
+        self.node, p = make_node(RECORDER_NODE, argv, self.specs, in_run=lambda: self.active,
+                                 lifecycle=True)
         node = self.node
-        install_validator(node, self.specs)
-        if not p['output']:
-            p['output'] = time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+        self.p = p
+        install_validator(node, self.specs, apply=self.p.update)
+        self.autostart = p['autostart']
         unknown = [t for t in p['topics'] if t not in topics.TOPIC_TYPES]
         if unknown:
             raise ConfigError(f'{RECORDER_NODE}: parameter topics = {p["topics"]!r} is invalid '
                               f'({unknown[0]} is not a known topic); allowed: '
                               + ', '.join(topics.TOPIC_TYPES))
-        try:
-            run_config = json.loads(p['run_config']) if p['run_config'] else {}
-        except ValueError:
-            raise ConfigError(f'{RECORDER_NODE}: parameter run_config is not valid JSON') from None
         self._BagError = BagError
-        self.writer = BagWriter(p['output'], chunk_size=p['chunk_size'],
-                                chunk_duration=p['chunk_duration'], metadata=run_config)
-        self.out = self.writer.path
-        self.mode = run_config.get('mode')
+        self._BagWriter = BagWriter
         owner = {topics.SENSOR: p['peers.plant'], topics.MODAL_STATE: p['peers.plant'],
                  topics.APPLIED: p['peers.plant'], topics.PLANT_STATUS: p['peers.plant'],
                  topics.ACTUATOR: p['peers.controller'], topics.DIAGNOSTICS: p['peers.controller'],
                  topics.DISTURBANCE: p['peers.disturbance']}
-        self.counts: dict[str, int] = {}
-        self.tags: dict[str, list[int]] = {}
         self.peers: dict[str, PeerFilter] = {}
         also = {topics.PARAMETER_CHANGES: (p['peers.disturbance'],)}
         owner[topics.PARAMETER_CHANGES] = p['peers.controller']
         self.subs = []
         self.callbacks = {}
-        self.held: dict[tuple, list] = {}   # (topic, gid) -> messages of a publisher not yet named
+        self.qos = {}
         self.drops = Drops(node, 'the recorded topics', what='not recorded: message on')
         data = data_qos(p['qos_depth'])
         for name in p['topics']:
             type_name = topics.TOPIC_TYPES[name]
-            qos = latched_qos() if name in _LATCHED else data
-            self.writer.add_topic(name, type_name, qos=qos)
-            self.counts[name] = 0
-            if name in topics.PER_SAMPLE_TOPICS:
-                self.tags[name] = []
+            self.qos[name] = latched_qos() if name in _LATCHED else data
             if name in owner:
                 self.peers[name] = PeerFilter(name, owner[name], *also.get(name, ()))
             self.callbacks[name] = self._callback(name)
             sub = node.create_subscription(message_class(type_name), name, self.callbacks[name],
-                                           qos, raw=True)
+                                           self.qos[name], raw=True)
             self.subs.append((name, sub))
         from rosgraph_msgs.msg import Clock
         self._use_sim_time = bool(node.get_parameter('use_sim_time').value)
@@ -111,14 +100,15 @@ class RecorderNode:
         self.status_sub = node.create_subscription(String, topics.PLANT_STATUS, self._on_status,
                                                    latched_qos())
         self._String = String
-        self.ready = False
-        self.run: dict | None = None          # the plant's 'running' status
-        self.final: dict | None = None        # the plant's final status
-        self.problems: list[str] = []
         self.exit_code = 0
-        self.closed = False
-        self.failed_write = None
-        self._plant_seen = time.monotonic()
+        self.writer = None
+        self.start_requested = False
+        self._refused = None
+        self._reset()
+        node.on_activate_run = self._on_activate
+        node.on_deactivate_run = self._on_deactivate
+        if self.autostart:
+            self._open()   # refused at once (exit 2) when the output is not usable
         self._next_refresh = 0.0
         # Steady clock: with use_sim_time the ROS clock stands still until the
         # plant starts, and the plant waits for this very check.
@@ -127,16 +117,74 @@ class RecorderNode:
         # by wall time when the topics go quiet.
         self.flush_timer = node.create_timer(p['chunk_duration'], self._flush_idle,
                                              clock=steady_clock())
-        node.get_logger().info(f'recording {", ".join(p["topics"])} to {p["output"]}')
+        node.get_logger().info(f'recording {", ".join(p["topics"])} to {p["output"]}' if self.autostart
+                               else f'recording {", ".join(p["topics"])}; each lifecycle activate '
+                                    'records one run')
+
+    def _reset(self) -> None:
+        """A new recording's bookkeeping (the subscriptions and peers stay)."""
+        self.counts: dict[str, int] = {name: 0 for name, _ in self.subs}
+        self.tags: dict[str, list[int]] = {name: [] for name, _ in self.subs
+                                           if name in topics.PER_SAMPLE_TOPICS}
+        self.held: dict[tuple, list] = {}   # (topic, gid) -> messages of a publisher not yet named
+        for peers in self.peers.values():
+            peers.foreign = {}
+        self.ready = False
+        self.run: dict | None = None          # the plant's 'running' status
+        self.final: dict | None = None        # the plant's final status
+        self.problems: list[str] = []
+        self.closed = False
+        self.failed_write = None
+        self._plant_seen = time.monotonic()
+
+    def _open(self) -> None:
+        """The bag of one run, at ``output`` with ``run_config``; raises ConfigError."""
+        p = self.p
+        if not p['output']:
+            p['output'] = time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S')
+        try:
+            run_config = json.loads(p['run_config']) if p['run_config'] else {}
+        except ValueError:
+            raise ConfigError(f'{RECORDER_NODE}: parameter run_config is not valid JSON') from None
+        self.run_id = run_config.get('run_id') if isinstance(run_config, dict) else None
+        self.writer = self._BagWriter(p['output'], chunk_size=p['chunk_size'],
+                                      chunk_duration=p['chunk_duration'], metadata=run_config)
+        self.out = self.writer.path
+        self.mode = run_config.get('mode')
+        for name, _ in self.subs:
+            self.writer.add_topic(name, topics.TOPIC_TYPES[name], qos=self.qos[name])
+        self._reset()
+        self.active = True
+
+    # ------------------------------------------------------------ runs on request (lifecycle)
+    def _on_activate(self) -> str | None:
+        if self.autostart:
+            return None   # opened at start-up
+        if self.active:
+            return f'{RECORDER_NODE}: still recording into {self.out}'
+        try:
+            self._open()
+        except (ConfigError, self._BagError) as exc:
+            self._refused = str(exc).splitlines()[0]
+            return self._refused
+        self.start_requested = True
+        return None
+
+    def _on_deactivate(self) -> str | None:
+        if self.active and not self.closed:
+            self.problems.append('recording stopped by lifecycle deactivate before the plant '
+                                 'announced the end of its run')
+            self._finish_recording()
+        self.active = False
+        return None
 
     # ------------------------------------------------------------ messages
     def _callback(self, name):
-        writer, counts = self.writer, self.counts
         peers = self.peers.get(name)
-        tags = self.tags.get(name)
+
         def on_message(data, info, released=False):
-            if self.failed_write:
-                return
+            if self.failed_write or not self.active or self.closed:
+                return   # between runs nothing is recorded
             if peers is not None and not released:
                 gid = bytes(info['publisher_gid']['data'])
                 if not peers.accepts(gid):
@@ -148,14 +196,15 @@ class RecorderNode:
                         else:
                             self.drops.drop(f'{name} from {peers.refuse(gid)}', 'foreign')
                         return
+            tags = self.tags.get(name)
             if tags is not None:
                 # Only for the drain bookkeeping (analysis decodes every message fully): the
                 # tag label read straight from the CDR bytes, ten times cheaper than decoding.
                 m = _TAG_BYTES.search(data)
                 tags.append(int(m.group(1)) if m else -1)
-            counts[name] += 1
+            self.counts[name] += 1
             try:
-                writer.write(name, data, released or self._now_ns(), info['source_timestamp'])
+                self.writer.write(name, data, released or self._now_ns(), info['source_timestamp'])
             except self._BagError as exc:
                 self._write_failed(exc)
         return on_message
@@ -199,20 +248,23 @@ class RecorderNode:
         return self._sim_ns if self._use_sim_time else time.time_ns()
 
     def _check_ready(self):
-        if self.ready:
+        if self.ready or not self.active or self.closed:
             return
         if all(sub.get_publisher_count() >= 1 for _, sub in self.subs):
             self._refresh('', force=True)
             if not all(peers.gids for peers in self.peers.values()):
                 return  # discovery knows the endpoints but not yet whose they are
             self.ready = True
-            msg = self._String()
-            msg.data = 'ready'
-            self.ready_pub.publish(msg)
+            self._report('ready' + (f' {self.run_id}' if self.run_id else ''))
             self.node.get_logger().info('all recorded topics connected')
 
+    def _report(self, text: str) -> None:
+        msg = self._String()
+        msg.data = text
+        self.ready_pub.publish(msg)
+
     def _flush_idle(self):
-        if not self.closed and not self.failed_write and \
+        if self.writer is not None and not self.closed and not self.failed_write and \
                 self.writer.message_count > self.writer.flushed_message_count:
             try:
                 self.writer.flush()
@@ -224,8 +276,10 @@ class RecorderNode:
             status = json.loads(msg.data)
         except ValueError:
             return
-        if not isinstance(status, dict):
+        if not isinstance(status, dict) or not self.active or self.closed:
             return
+        if self.run_id and status.get('run') != self.run_id:
+            return   # another run's status (a graph that stays up)
         if status.get('state') == 'running':
             self.run = status
         elif status.get('state') in ('done', 'failed', 'stopped'):
@@ -235,7 +289,22 @@ class RecorderNode:
     def spin(self):
         subs = [self.clock_sub] + [sub for name, sub in self.subs if name not in _LATCHED]
         with FastSpinner(self.node, subs) as executor:
-            self._spin(executor)
+            self.node.trigger_configure()
+            if self.autostart:
+                self.node.trigger_activate()
+                self._spin(executor)
+                return
+            self._report('idle')
+            while running(self.node):
+                executor.spin_once(0.05)
+                if not self.start_requested:
+                    continue
+                self.start_requested = False
+                self._spin(executor)
+                self._finish_recording()
+                self.exit_code = 0   # a run's recording problems are in its bag and status
+                if self.active:
+                    self.node.trigger_deactivate()
 
     def _plant_gone(self) -> bool:
         status_pub = self.status_sub.get_publisher_count()
@@ -293,7 +362,13 @@ class RecorderNode:
                 'counts': dict(self.counts), 'foreign': foreign}
 
     def close(self):
-        if self.closed:
+        if self.writer is not None and not self.closed:
+            self._finish_recording()
+
+    def _finish_recording(self):
+        """Close the run's bag (complete or not) and say so on /beam/recorder_status
+        ('closed <run id> complete' or 'closed <run id> incomplete')."""
+        if self.closed or self.writer is None:
             return
         self.closed = True
         record = self._recording_record()
@@ -304,6 +379,11 @@ class RecorderNode:
             self.exit_code = 1
             for line in record['problems']:
                 self.node.get_logger().error(f'recording incomplete: {line}')
+        self._close_bag(record)
+        state = 'complete' if record['complete'] and not self.failed_write else 'incomplete'
+        self._report(f'closed {self.run_id or "-"} {state}')
+
+    def _close_bag(self, record: dict) -> None:
         if self.failed_write:
             self.writer.abort()   # the chunks before the failure stay readable
             return
@@ -317,7 +397,6 @@ class RecorderNode:
             self.writer.abort()
             return
         self.node.get_logger().info('bag closed: ' + ', '.join(f'{t} {n}' for t, n in self.counts.items()))
-
 
 def main(argv=None):
     return run_node(RECORDER_NODE, SUMMARY, recorder_specs, RecorderNode, argv)
