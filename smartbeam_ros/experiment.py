@@ -64,6 +64,7 @@ class ExperimentResult:
     problems: list[str] = field(default_factory=list)     # why it is not complete
     events: list[dict] = field(default_factory=list)      # the timed changes as they were set
     segments: list[dict] = field(default_factory=list)    # metrics between switches
+    timing: dict = field(default_factory=dict)            # s per phase of a run on a graph that stays up
 
     @property
     def controller(self) -> str:

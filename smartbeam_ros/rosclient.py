@@ -38,6 +38,7 @@ class GraphClient:
         self._clients: dict = {}
         self._status_sub = None
         self.statuses: list[dict] = []
+        self.recorder_statuses: list[str] = []
 
     def close(self) -> None:
         try:
@@ -70,7 +71,9 @@ class GraphClient:
         return self._clients[key]
 
     def _call(self, node: str, srv: str, request, timeout: float = _SERVICE_WAIT_S):
-        client = self._client(node, srv)
+        return self._call_client(self._client(node, srv), node, srv, request, timeout)
+
+    def _call_client(self, client, node: str, srv: str, request, timeout: float = _SERVICE_WAIT_S):
         deadline = time.monotonic() + timeout
         while not client.service_is_ready():
             if time.monotonic() > deadline:
@@ -149,14 +152,56 @@ class GraphClient:
             if not ok:
                 raise ConfigError(reason or f'{node} refused {name} = {values[name]!r}')
 
-    # ------------------------------------------------------------ the plant's status
+    def set_atomically(self, node: str, values: dict[str, Any]) -> None:
+        """All of ``values`` or none (SetParametersAtomically: the node checks them as a whole)."""
+        from rcl_interfaces.srv import SetParametersAtomically
+        from rclpy.parameter import Parameter
+        msgs = [Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]
+        client = self._clients.get((node, 'atomic'))
+        if client is None:
+            client = self._clients[(node, 'atomic')] = self.node.create_client(
+                SetParametersAtomically, f'/{node.lstrip("/")}/set_parameters_atomically')
+        r = self._call_client(client, node, 'set_parameters_atomically',
+                              SetParametersAtomically.Request(parameters=msgs))
+        if not r.result.successful:
+            raise ConfigError(r.result.reason or f'{node} refused the run\'s parameters')
+
+    # ------------------------------------------------------------ lifecycle
+    def change_state(self, node: str, transition: str, timeout: float = _SERVICE_WAIT_S) -> None:
+        """A lifecycle transition ('activate', 'deactivate', ...); ConfigError when refused."""
+        from lifecycle_msgs.msg import Transition
+        from lifecycle_msgs.srv import ChangeState
+        ids = {'configure': Transition.TRANSITION_CONFIGURE, 'activate': Transition.TRANSITION_ACTIVATE,
+               'deactivate': Transition.TRANSITION_DEACTIVATE, 'cleanup': Transition.TRANSITION_CLEANUP}
+        client = self._clients.get((node, 'change_state'))
+        if client is None:
+            client = self._clients[(node, 'change_state')] = self.node.create_client(
+                ChangeState, f'/{node.lstrip("/")}/change_state')
+        req = ChangeState.Request()
+        req.transition.id = ids[transition]
+        r = self._call_client(client, node, 'change_state', req, timeout)
+        if not r.success:
+            raise ConfigError(f'{node} refused to {transition} (see its log for the reason)')
+
+    def get_state(self, node: str, timeout: float = _SERVICE_WAIT_S) -> str:
+        from lifecycle_msgs.srv import GetState
+        client = self._clients.get((node, 'get_state'))
+        if client is None:
+            client = self._clients[(node, 'get_state')] = self.node.create_client(
+                GetState, f'/{node.lstrip("/")}/get_state')
+        return self._call_client(client, node, 'get_state', GetState.Request(), timeout).current_state.label
+
+    # ------------------------------------------------------------ the plant's and recorder's status
     def watch_status(self) -> None:
         from std_msgs.msg import String
         from .qos import latched_qos
-        from .topics import PLANT_STATUS
+        from .topics import PLANT_STATUS, RECORDER_STATUS
         if self._status_sub is None:
             self._status_sub = self.node.create_subscription(String, PLANT_STATUS, self._on_status,
                                                              latched_qos())
+            self._recorder_sub = self.node.create_subscription(
+                String, RECORDER_STATUS, lambda msg: self.recorder_statuses.append(msg.data),
+                latched_qos())
 
     def _on_status(self, msg) -> None:
         try:
@@ -181,3 +226,16 @@ class GraphClient:
             if accept(status):
                 return status
         return None
+
+    def wait_recorder(self, accept, timeout: float, alive=lambda: True) -> str | None:
+        """The first recorder status for which ``accept(text)`` holds, or None."""
+        deadline = time.monotonic() + timeout
+        seen = 0
+        while True:
+            for text in self.recorder_statuses[seen:]:
+                if accept(text):
+                    return text
+            seen = len(self.recorder_statuses)
+            if time.monotonic() >= deadline or not alive():
+                return None
+            self.executor.spin_once(timeout_sec=0.02)

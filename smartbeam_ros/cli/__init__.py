@@ -20,7 +20,7 @@ from ..params import ConfigError
 
 # One module per command, each with register(subparsers), in help order.
 SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay',
-                      'reindex', 'estop', 'conformance', 'param')
+                      'reindex', 'estop', 'conformance', 'param', 'up')
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -24,6 +24,10 @@ def register(subparsers):
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--keep-logs', metavar='DIR', default=None,
                    help='keep the node logs in DIR (default: removed after a good run)')
+    p.add_argument('--attach', action='store_true',
+                   help='run on a graph that is already up (smartbeam up, or the four nodes started '
+                        'with autostart:=false) instead of starting one; its read-only values (mode, '
+                        'rate, beam) must be the run\'s')
     p.set_defaults(handler=run)
     return p
 
@@ -37,8 +41,14 @@ def run(args) -> int:
     # Refused before any node starts; the recorder creates the bag in out.work,
     # which is put in place only when the run is complete.
     with OutputDir(args.out, 'bag', args.overwrite, create=False) as out:
-        result = run_through_graph(cfg, out.work, args.domain_id, show, args.keep_logs,
-                                   allow_unstable=args.allow_unstable)
+        if args.attach:
+            from ..livegraph import LiveGraph
+            with LiveGraph(args.domain_id) as live:
+                live.attach(cfg)
+                result = live.run(cfg, out.work, show)
+        else:
+            result = run_through_graph(cfg, out.work, args.domain_id, show, args.keep_logs,
+                                       allow_unstable=args.allow_unstable)
         if result.ok:
             out.commit()
         else:

@@ -314,7 +314,7 @@ class RecorderNode:
         return self.run is not None and time.monotonic() - self._plant_seen > _PLANT_GONE_S
 
     def _spin(self, executor):
-        while running(self.node) and self.final is None and not self.failed_write:
+        while running(self.node) and self.final is None and not self.failed_write and not self.closed:
             executor.spin_once(0.1)
             self._release_held()
             if self._plant_gone():

@@ -1,9 +1,11 @@
 """Running a study: every run through the application layer, then analysis, study.json, report.md.
 
-Every run goes through the ROS 2 graph (``experiment.run_through_graph``:
-four node processes, lockstep by default) or, with ``in_process``, through
-``experiment.run_in_process`` (the same loop semantics, no ROS processes),
-recorded as one bag per run under ``OUT/<name>``. Then
+Every run goes through the ROS 2 graph (``livegraph.LiveGraph``: the four
+node processes started once for the whole study, lockstep by default, and
+restarted only when a run needs other read-only values) or, with
+``in_process``, through ``experiment.run_in_process`` (the same loop
+semantics, no ROS processes), recorded as one bag per run under
+``OUT/<name>``. Then
 ``recordings.analyze_bags(bags, out_dir=OUT)`` writes metrics.md,
 metrics.json and the figures into OUT, and the study writes
 ``OUT/study.json`` (every number) and, last, ``OUT/report.md``, each through a
@@ -34,9 +36,10 @@ def _run_in_process(cfg, bag: str):
     return run_in_process(cfg, bag, source='study (in-process)')
 
 
-def _run_through_graph(cfg, bag: str, domain_id, progress):
-    from ..experiment import run_through_graph
-    return run_through_graph(cfg, bag, domain_id, progress)
+def _run_on_graph(live, cfg, bag: str, progress):
+    if live.base is None:
+        live.start(cfg)
+    return live.run(cfg, bag, progress)
 
 
 def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | None = None,
@@ -63,9 +66,20 @@ def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | 
 
 def _run(study: Study, cfgs, work: str, out: str, domain_id, in_process: bool, stream) -> dict:
     """The study written into ``work``, described as it will be at ``out``."""
+    from ..livegraph import LiveGraph
     n = len(study.runs)
     how = 'in-process simulation' if in_process else f'ROS 2 graph ({cfgs[0].mode})'
     print(f'study {study.name}: {n} runs, {how}, output {out}', file=stream, flush=True)
+    live = None if in_process else LiveGraph(domain_id)
+    try:
+        return _run_all(study, cfgs, work, out, live, in_process, stream)
+    finally:
+        if live is not None:
+            live.stop()
+
+
+def _run_all(study: Study, cfgs, work: str, out: str, live, in_process: bool, stream) -> dict:
+    n = len(study.runs)
     started = time.monotonic()
     t_start = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
     records = []
@@ -78,7 +92,7 @@ def _run(study: Study, cfgs, work: str, out: str, domain_id, in_process: bool, s
             if in_process:
                 result = _run_in_process(cfg, bag)
             else:
-                result = _run_through_graph(cfg, bag, domain_id, progress_printer(label, stream))
+                result = _run_on_graph(live, cfg, bag, progress_printer(label, stream))
         except ConfigError as exc:
             return _fail(work, study, i, spec, [str(exc)])
         except OSError as exc:  # a full disk, say: the path and the reason
@@ -111,6 +125,7 @@ def _run(study: Study, cfgs, work: str, out: str, domain_id, in_process: bool, s
     summary = {
         'study': study.to_dict(),
         'execution': 'in_process' if in_process else 'graph',
+        'node_processes_started': 0 if live is None else live.starts,
         'out': out,
         'started_utc': t_start,
         'wall_time_s': None,
