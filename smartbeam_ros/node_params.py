@@ -93,7 +93,7 @@ PLANT_LOOP_PARAMS = spec_table([
               'array parameter cannot default to empty)', 'samples', low=-1),
     ParamSpec('release', -1, 'int',
               'Lockstep: the plant continues past a hold before sample k once release >= k (set it '
-              'after the changes for sample k were acknowledged)', 'samples', low=-1),
+              'after the changes for sample k were acknowledged); back to -1 at the start of every run', 'samples', low=-1),
     ParamSpec('hold_timeout', 60.0, 'double',
               'Lockstep: a hold without release for this long fails the run', 's',
               low=0.0, low_open=True),

@@ -134,6 +134,12 @@ class PlantNode:
         self.n_steps = int(round(p['duration'] * self.rate)) if p['duration'] > 0 else None
         self.run = _run_id(p['run_id'])
         self.holds = self._holds(p['hold_before'])
+        if p['release'] != -1:
+            # release counts samples of one run: a value left from the previous run
+            # would let this run pass its holds before the changes were set.
+            from rclpy.parameter import Parameter
+            self.node.set_parameters([Parameter('release', value=-1)])
+            p['release'] = -1
         self.holding: int | None = None
         self._held_at = 0.0
         self._running_body: dict = {}

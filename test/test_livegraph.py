@@ -1,0 +1,140 @@
+"""A graph that stays up: many runs on one start, each equal to the in-process oracle.
+
+The reference for every run is the in-process loop (a second implementation);
+the node processes are counted by their pids.
+"""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from smartbeam_ros import topics
+from smartbeam_ros.bag import BagReader
+from smartbeam_ros.events import parse_event
+from smartbeam_ros.experiment import simulate_config
+from smartbeam_ros.livegraph import LiveGraph
+from smartbeam_ros.node_params import CONTROLLER_NODE, PLANT_NODE
+from smartbeam_ros.params import ConfigError
+from smartbeam_ros.runconfig import build_run_config
+
+from conftest import REPO
+
+BASE = [f'{REPO}/config/beam.yaml', f'{REPO}/config/plant.yaml']
+
+
+def cfg_for(controller, disturbance, duration=0.4, events=(), **kw):
+    files = BASE + [f'{REPO}/config/controller_{controller}.yaml',
+                    f'{REPO}/config/disturbance_{disturbance}.yaml']
+    return build_run_config(duration=duration, param_files=files,
+                            events=[parse_event(e) for e in events], **kw)
+
+
+def assert_equals_oracle(cfg, bag):
+    _, state = BagReader(bag).arrays(topics.MODAL_STATE)
+    sim, _ = simulate_config(cfg)
+    assert state.shape == (cfg.n_steps, 2 * sim.q.shape[1])
+    assert np.max(np.abs(state - np.hstack([sim.q, sim.qdot]))) <= 1e-12
+
+
+def test_six_runs_on_one_start_each_equal_the_oracle(tmp_path, ros_domain):
+    runs = [cfg_for('off', 'impulse'), cfg_for('pd', 'impulse'), cfg_for('psmc_aac', 'sine'),
+            cfg_for('pd', 'sine', events=['0.2:controller_type=psmc_aac']),
+            cfg_for('psmc_aac', 'impulse', overrides={'psmc.u': [0.2], 'amplifier.voltage_limit': 30.0}),
+            cfg_for('pd', 'impulse', events=['0.1:pd.kd=[50.0]', '0.3:disturbance.impulse.peak=3.0'])]
+    with LiveGraph(ros_domain) as live:
+        live.start(runs[0])
+        pids = sorted(p.popen.pid for p in live.graph.procs)
+        results = []
+        for i, cfg in enumerate(runs):
+            results.append(live.run(cfg, str(tmp_path / f'run{i}')))
+            assert results[-1].ok, (i, results[-1].errors)
+        assert live.starts == 4
+        assert sorted(p.popen.pid for p in live.graph.procs) == pids
+        assert all(p.popen.poll() is None for p in live.graph.procs)
+    for i, (cfg, result) in enumerate(zip(runs, results)):
+        assert result.complete is True, (i, result.problems)
+        assert result.plant_stats['run'] == result.run_id and result.plant_stats['state'] == 'done'
+        assert BagReader(str(tmp_path / f'run{i}')).metadata['run_id'] == result.run_id
+        assert_equals_oracle(cfg, str(tmp_path / f'run{i}'))
+    assert len({r.run_id for r in results}) == 6
+
+
+def test_a_run_needing_another_rate_restarts_the_graph(tmp_path, ros_domain):
+    with LiveGraph(ros_domain) as live:
+        first = cfg_for('pd', 'impulse', duration=0.2)
+        live.start(first)
+        assert live.run(first, str(tmp_path / 'a')).ok
+        other = cfg_for('pd', 'impulse', duration=0.2, sample_rate=500.0)
+        assert 'sample_rate' in live.needs_restart(other)
+        result = live.run(other, str(tmp_path / 'b'))
+        assert result.ok, result.errors
+        assert live.starts == 8
+    assert_equals_oracle(other, str(tmp_path / 'b'))
+
+
+def test_a_node_that_died_between_runs_is_reported_and_nothing_runs(tmp_path, ros_domain):
+    cfg = cfg_for('pd', 'impulse', duration=0.2)
+    with LiveGraph(ros_domain) as live:
+        live.start(cfg)
+        assert live.run(cfg, str(tmp_path / 'a')).ok
+        controller = next(p for p in live.graph.procs if p.name == CONTROLLER_NODE)
+        controller.popen.kill()
+        controller.popen.wait(timeout=10)
+        result = live.run(cfg, str(tmp_path / 'b'))
+    assert not result.ok
+    assert any('controller_node exited' in e and 'not started' in e for e in result.errors), result.errors
+    assert not os.path.exists(tmp_path / 'b')
+
+
+def test_attaching_checks_the_graphs_read_only_values(tmp_path, ros_domain):
+    cfg = cfg_for('pd', 'impulse', duration=0.2)
+    with LiveGraph(ros_domain) as owner:
+        owner.start(cfg)
+        with LiveGraph(ros_domain) as other:
+            with pytest.raises(ConfigError) as err:
+                other.attach(cfg_for('pd', 'impulse', duration=0.2, sample_rate=500.0))
+            assert 'sample_rate = 1000.0' in str(err.value) and '500.0' in str(err.value)
+        with LiveGraph(ros_domain) as other:
+            run = cfg_for('psmc_aac', 'sine', duration=0.3)
+            other.attach(run)
+            result = other.run(run, str(tmp_path / 'attached'))
+            assert result.ok, result.errors
+            # The latched final status of that run is not the next run's.
+            again = other.run(run, str(tmp_path / 'again'))
+            assert again.ok and again.run_id != result.run_id
+            assert again.plant_stats['run'] == again.run_id
+        assert owner.starts == 4
+    assert_equals_oracle(run, str(tmp_path / 'attached'))
+    assert_equals_oracle(run, str(tmp_path / 'again'))
+
+
+def test_smartbeam_up_and_run_attach(tmp_path, ros_domain):
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    cli = [sys.executable, '-m', 'smartbeam_ros.cli']
+    files = ['--params-file', BASE[0], '--params-file', BASE[1]]
+    up = subprocess.Popen(cli + ['up'] + files, env=env, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    try:
+        assert 'graph up' in up.stdout.readline()
+        for i, controller in enumerate(('pd', 'psmc_aac')):
+            p = subprocess.run(cli + ['run', '--attach', '--out', str(tmp_path / f'r{i}'), '--json',
+                                      '--controller', controller, '--disturbance', 'impulse',
+                                      '--duration', '0.3'] + files,
+                               env=env, capture_output=True, text=True, timeout=180)
+            assert p.returncode == 0, p.stderr
+            report = json.loads(p.stdout)
+            assert report['ok'] and report['complete'] is True
+        bad = subprocess.run(cli + ['run', '--attach', '--out', str(tmp_path / 'bad'), '--mode', 'realtime']
+                             + files, env=env, capture_output=True, text=True, timeout=120)
+        assert bad.returncode == 2 and 'mode' in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    finally:
+        up.send_signal(signal.SIGTERM)
+        up.wait(timeout=60)
+    assert up.returncode == 0, up.stderr.read()
+    for i, controller in enumerate(('pd', 'psmc_aac')):
+        assert_equals_oracle(cfg_for(controller, 'impulse', duration=0.3), str(tmp_path / f'r{i}'))
