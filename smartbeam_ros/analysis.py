@@ -291,10 +291,7 @@ def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: d
         late = event_problems(cfg.get('events'), events, mode)
         if late:
             complete, why = False, why + late
-    controller = cfg.get('controller')
-    switched = [str(e['value']) for e in events if e['name'] == 'controller_type']
-    if controller and switched:
-        controller = ' -> '.join([str(controller)] + switched)   # a switched run is not one law
+    controller = switched_label(cfg.get('controller'), events)
     disturbance = cfg.get('disturbance') if isinstance(cfg.get('disturbance'), str) else dist.get('kind')
     run = Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
               metrics=metrics, truncated=truncated, mode=mode, sample_rate=rate,
@@ -303,6 +300,21 @@ def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: d
     if events and time_base.startswith('sample index'):
         run.segments = segment_metrics(run, dist, vlim, v_command, settling_window_of(cfg))
     return run
+
+
+def switched_label(controller, events: list[dict]):
+    """'pd -> psmc_aac' for a run whose controller_type was switched: it is not one law."""
+    switched = [str(e['value']) for e in events if e['name'] == 'controller_type']
+    return ' -> '.join([str(controller)] + switched) if controller and switched else controller
+
+
+def simulation_segments(sim, events: list[dict]) -> list[dict]:
+    """segment_metrics of an in-process run (simulation.SimResult) with its switches."""
+    run = Run(bag='', controller='', disturbance='', metrics={}, truncated=False, mode='simulation',
+              sample_rate=sim.rate, time_base='sample index k -> t_k', t=sim.t, q=sim.q,
+              v_a=sim.v_applied if sim.v_applied is not None else sim.v_a, events=events)
+    return segment_metrics(run, sim.disturbance, sim.voltage_limit,
+                           sim.v_a if sim.v_applied is not None else None, sim.settling_window)
 
 
 def switches(changes: list[dict], run_id: str | None, rate: float | None) -> list[dict]:

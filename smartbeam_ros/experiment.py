@@ -62,8 +62,10 @@ class ExperimentResult:
     run_id: str = ''
     complete: bool | None = None       # the recording holds everything the plant says it must
     problems: list[str] = field(default_factory=list)     # why it is not complete
-    events: list[dict] = field(default_factory=list)      # the timed changes as they were set
+    # The run's switches as recorded (or simulated): {'t', 'k', 'node', 'name', 'value'}.
+    events: list[dict] = field(default_factory=list)
     segments: list[dict] = field(default_factory=list)    # metrics between switches
+    events_set: list[dict] = field(default_factory=list)  # graph: what the session set, when
     timing: dict = field(default_factory=dict)            # s per phase of a run on a graph that stays up
 
     @property
@@ -77,7 +79,9 @@ class ExperimentResult:
     def to_dict(self) -> dict:
         """The JSON report of a graph run (``smartbeam run --json``)."""
         cfg = self.config
-        out = {'controller': cfg.controller, 'disturbance': cfg.disturbance, 'mode': cfg.mode,
+        from .analysis import switched_label
+        out = {'controller': switched_label(cfg.controller, self.events), 'disturbance': cfg.disturbance,
+               'mode': cfg.mode,
                'sample_rate': cfg.sample_rate, 'duration': cfg.duration, 'bag': self.bag,
                'ok': self.ok, 'errors': list(self.errors), 'warnings': list(self.warnings),
                'wall_time_s': self.wall_time_s}
@@ -87,6 +91,10 @@ class ExperimentResult:
         out['complete'] = self.complete
         out['problems'] = list(self.problems)
         out['run_id'] = self.run_id
+        out['events'] = list(self.events)
+        out['segments'] = list(self.segments)
+        if self.events_set:
+            out['events_set'] = list(self.events_set)
         if self.realtime:
             out['realtime'] = self.realtime
         if self.logs:
@@ -157,6 +165,11 @@ def run_in_process(cfg: RunConfig, out: str | None = None, source: str = 'simula
         sim, metrics = simulate_config(cfg)
     result = ExperimentResult(config=cfg, execution='in_process', ok=True, metrics=metrics,
                               steps=sim.n_samples, sim=sim, complete=True)
+    if cfg.events:
+        from .analysis import simulation_segments
+        result.events = [{'t': c.k / cfg.sample_rate, 'k': c.k, 'node': c.node, 'name': name,
+                          'value': value} for c in cfg.events for name, value in c.changes.items()]
+        result.segments = simulation_segments(sim, result.events)
     if out:
         from .recordings import write_simulation_bag
         from .topics import new_run_id
@@ -351,7 +364,7 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     result.steps = state['k']
     result.plant_stats = state.get('stats')
     if driver is not None:
-        result.events = driver.applied
+        result.events_set = driver.applied
         if (result.plant_stats or {}).get('state') == 'done' and not driver.error:
             result.errors += driver.missing()
     if result.plant_stats:
@@ -413,6 +426,8 @@ def analyse(result: ExperimentResult, out: str) -> None:
         return
     run = analysis.runs[0]
     result.metrics = run.metrics
+    result.events = list(run.events)
+    result.segments = list(run.segments)
     result.truncated = run.truncated
     result.complete = run.complete
     result.problems = list(run.problems)

@@ -40,6 +40,7 @@ NODES = (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE, RECORDER_NODE)
 _READY_S = 30.0          # the recorder's 'ready' after activate (discovery of a new graph)
 _CLOSE_S = 20.0          # the recorder's 'closed' after the plant's end
 _SLACK_S = 5.0
+_ATTACH_S = 30.0         # attach: how long each node may take to appear
 # Set by the launcher per graph, not by the run: not compared between runs.
 _LAUNCHER_OWNED = {'use_sim_time', 'qos_depth', 'realtime_priority', 'trigger', 'autostart',
                    'progress_interval', 'stability.plant_model', 'stability.allow_unstable',
@@ -131,7 +132,8 @@ class LiveGraph:
         node or a read-only value that differs from the run's."""
         self._connect()
         for node in NODES:
-            self.client.wait_for(node, 10.0)
+            # `smartbeam up &` just before: the nodes may still be starting (discovery).
+            self.client.wait_for(node, _ATTACH_S)
         have = {}
         for node, wanted in structural(cfg).items():
             have = self.client.get_parameters(node, list(wanted))
@@ -278,9 +280,11 @@ class LiveGraph:
             return
         result.plant_stats = final
         result.steps = final.get('steps', 0)
+        if progress and final.get('state') == 'done':
+            progress(result.steps, cfg.n_steps)   # the plant's last progress line came before
         result.realtime = final.get('realtime')
         if driver is not None:
-            result.events = driver.applied
+            result.events_set = driver.applied
             if final.get('state') == 'done' and not driver.error:
                 result.errors += driver.missing()
         if final.get('state') != 'done':

@@ -226,6 +226,10 @@ def _tables() -> dict[str, dict[str, ParamSpec]]:
     }
 
 
+# Parameters rclpy declares on every node itself (not in the tables; a parameter file may set them).
+ROS_OWNED = frozenset({'use_sim_time', 'start_type_description_service'})
+
+
 def node_table(node: str) -> dict[str, ParamSpec]:
     """The parameter table node ``node`` declares."""
     return dict(_tables()[node])

@@ -23,7 +23,8 @@ _LINESTYLES = ('-', (0, (5, 3)), (0, (1, 2)), (0, (6, 2, 1, 2)))
 
 
 def controller_label(name: str) -> str:
-    return CONTROLLER_LABELS.get(name, name)
+    # a switched run is labelled 'pd -> psmc_aac' by the analysis
+    return ' -> '.join(CONTROLLER_LABELS.get(c, c) for c in str(name).split(' -> '))
 
 
 def _sorted_series(series: Sequence[dict]) -> list[dict]:

@@ -21,7 +21,8 @@ import yaml
 
 from . import __version__
 from .locations import preset_file, preset_names
-from .node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, known_names, run_nodes
+from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, ROS_OWNED, known_names,
+                          node_table, run_nodes)
 from .params import ConfigError, load_param_file, load_param_files, resolve, yaml_load
 
 CONTROLLER_PRESET_PREFIX = 'controller_'
@@ -189,6 +190,12 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
     for node, table in specs.items():
         raw = load_param_files(files, [node])
         for name in raw:
+            if name in ROS_OWNED:
+                # rclpy's own (use_sim_time): a node takes it, a run's views do not carry it
+                if not isinstance(raw[name], bool):
+                    raise ConfigError(f'parameter {name} = {raw[name]!r} (for {node}) is invalid; '
+                                      'allowed: true or false')
+                continue
             if name not in known:
                 where = next((f for f in files if name in load_param_files([f], [node])), '')
                 raise ConfigError(f'{where}: unknown parameter {name}' if where else
@@ -217,6 +224,26 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
     return RunConfig(controller=ctrl['controller_type'], disturbance=dist_name, mode=plant['mode'],
                      sample_rate=plant['sample_rate'], duration=plant['duration'], views=views,
                      param_files=files, events=changes)
+
+
+def run_config_from_node_values(values: dict[str, dict[str, Any]]) -> RunConfig:
+    """The RunConfig of a running graph, from what each node's parameter service answered
+    (``values``: plant, controller and disturbance node -> {name: value}); raises
+    ConfigError naming the node and parameter when an answer is missing or not allowed."""
+    views: dict[str, dict[str, Any]] = {}
+    for node in (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE):
+        table = node_table(node)   # a view is the node's whole table (build_run_config)
+        got = values.get(node) or {}
+        missing = sorted(set(table) - set(got))
+        if missing:
+            raise ConfigError(f'{node} did not report parameter {missing[0]}'
+                              + (f' (and {len(missing) - 1} more)' if len(missing) > 1 else ''))
+        views[node] = resolve(table, {k: got[k] for k in table}, source=f'{node} (parameter service)')
+    plant, ctrl = views[PLANT_NODE], views[CONTROLLER_NODE]
+    return RunConfig(controller=ctrl['controller_type'],
+                     disturbance=_preset_name(views[DISTURBANCE_NODE], disturbance_presets()),
+                     mode=plant['mode'], sample_rate=plant['sample_rate'], duration=plant['duration'],
+                     views=views)
 
 
 def _preset_name(dist_view: dict[str, Any], presets: dict[str, dict[str, Any]]) -> str:

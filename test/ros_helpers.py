@@ -109,3 +109,15 @@ def get_param(tester, node_name, name):
     assert spin_until(tester, future.done)
     tester.destroy_client(client)
     return parameter_value_to_python(future.result().values[0])
+
+
+def assert_bag_equals_oracle(bag, cfg):
+    """The recorded modal state of ``bag`` equals the in-process loop of ``cfg`` to 1e-12."""
+    import numpy as np
+    from smartbeam_ros import topics
+    from smartbeam_ros.bag import BagReader
+    from smartbeam_ros.experiment import simulate_config
+    _, state = BagReader(str(bag)).arrays(topics.MODAL_STATE)
+    sim, _ = simulate_config(cfg)
+    assert state.shape == (cfg.n_steps, 2 * sim.q.shape[1])
+    assert np.max(np.abs(state - np.hstack([sim.q, sim.qdot]))) <= 1e-12

@@ -135,11 +135,13 @@ def test_the_conformance_check_meets_the_nodes_only_from_outside():
 
 
 def test_only_the_application_layer_orchestrates_runs():
-    # graph.Graph starts node processes and simulation.simulate runs the loop:
-    # only experiment decides what a run is and runs it.
-    for what in (f'{PKG}.graph.Graph', f'{PKG}.simulation.simulate'):
-        users = {name for name, imp in GRAPH.items() if what in imp}
-        assert users <= {'experiment'}, (what, users)
+    # graph.Graph starts node processes and simulation.simulate runs the loop: only the
+    # application layer (experiment: one run; livegraph: a graph that stays up) starts
+    # processes, and only experiment runs the loop.
+    users = {name for name, imp in GRAPH.items() if f'{PKG}.graph.Graph' in imp}
+    assert users <= {'experiment', 'livegraph'}, users
+    users = {name for name, imp in GRAPH.items() if f'{PKG}.simulation.simulate' in imp}
+    assert users <= {'experiment'}, users
 
 
 def test_core_imports_load_no_ros_at_run_time():

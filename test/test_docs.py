@@ -86,11 +86,13 @@ def test_make_study_runs_the_study_command():
     # -n: print, do not run. The last command of `make study` is the study itself.
     out = subprocess.run(['make', '-n', '-s', 'study'], cwd=REPO, capture_output=True, text=True,
                          check=True).stdout.strip().splitlines()
-    assert out[-1].startswith('.venv/bin/python -m smartbeam_ros.cli study --study paper --out bags/study')
+    # --overwrite: a second `make study` rewrites the study it wrote (and nothing else)
+    assert out[-1].startswith('.venv/bin/python -m smartbeam_ros.cli study --study paper --out '
+                              'bags/study --overwrite')
     out = subprocess.run(['make', '-n', '-s', 'study', 'STUDY=spillover', 'STUDY_OUT=/tmp/x',
-                          'STUDY_ARGS=--overwrite'], cwd=REPO, capture_output=True, text=True,
+                          'STUDY_ARGS=--in-process'], cwd=REPO, capture_output=True, text=True,
                          check=True).stdout.strip().splitlines()
-    assert out[-1].endswith('study --study spillover --out /tmp/x --overwrite')
+    assert out[-1].endswith('study --study spillover --out /tmp/x --overwrite --in-process')
     out = subprocess.run(['make', '-n', '-s', 'test'], cwd=REPO, capture_output=True, text=True,
                          check=True).stdout.strip().splitlines()
     assert out[-1].startswith('.venv/bin/python -m pytest')

@@ -181,6 +181,8 @@ def test_realtime_events_are_applied_and_their_sample_recorded(tmp_path, ros_dom
     assert 800 <= k <= 1000, k
     assert not any('event' in p for p in run.problems), run.problems
     assert result.events and result.events[0]['node'] == 'controller_node'
+    # what the session set and how late after T (the loop cannot wait in real time)
+    assert result.events_set and result.events_set[0]['late_ms'] >= 0.0
 
 
 def test_the_command_refuses_a_read_only_event_before_any_node_starts(tmp_path):

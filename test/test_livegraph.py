@@ -8,21 +8,18 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
-import numpy as np
 import pytest
 
-from smartbeam_ros import topics
 from smartbeam_ros.bag import BagReader
 from smartbeam_ros.events import parse_event
-from smartbeam_ros.experiment import simulate_config
 from smartbeam_ros.livegraph import LiveGraph
-from smartbeam_ros.node_params import CONTROLLER_NODE, PLANT_NODE
+from smartbeam_ros.node_params import CONTROLLER_NODE
 from smartbeam_ros.params import ConfigError
 from smartbeam_ros.runconfig import build_run_config
 
 from conftest import REPO
+from ros_helpers import assert_bag_equals_oracle
 
 BASE = [f'{REPO}/config/beam.yaml', f'{REPO}/config/plant.yaml']
 
@@ -34,11 +31,6 @@ def cfg_for(controller, disturbance, duration=0.4, events=(), **kw):
                             events=[parse_event(e) for e in events], **kw)
 
 
-def assert_equals_oracle(cfg, bag):
-    _, state = BagReader(bag).arrays(topics.MODAL_STATE)
-    sim, _ = simulate_config(cfg)
-    assert state.shape == (cfg.n_steps, 2 * sim.q.shape[1])
-    assert np.max(np.abs(state - np.hstack([sim.q, sim.qdot]))) <= 1e-12
 
 
 def test_six_runs_on_one_start_each_equal_the_oracle(tmp_path, ros_domain):
@@ -60,7 +52,7 @@ def test_six_runs_on_one_start_each_equal_the_oracle(tmp_path, ros_domain):
         assert result.complete is True, (i, result.problems)
         assert result.plant_stats['run'] == result.run_id and result.plant_stats['state'] == 'done'
         assert BagReader(str(tmp_path / f'run{i}')).metadata['run_id'] == result.run_id
-        assert_equals_oracle(cfg, str(tmp_path / f'run{i}'))
+        assert_bag_equals_oracle(tmp_path / f'run{i}', cfg)
     assert len({r.run_id for r in results}) == 6
 
 
@@ -74,7 +66,7 @@ def test_a_run_needing_another_rate_restarts_the_graph(tmp_path, ros_domain):
         result = live.run(other, str(tmp_path / 'b'))
         assert result.ok, result.errors
         assert live.starts == 8
-    assert_equals_oracle(other, str(tmp_path / 'b'))
+    assert_bag_equals_oracle(tmp_path / 'b', other)
 
 
 def test_a_node_that_died_between_runs_is_reported_and_nothing_runs(tmp_path, ros_domain):
@@ -109,8 +101,8 @@ def test_attaching_checks_the_graphs_read_only_values(tmp_path, ros_domain):
             assert again.ok and again.run_id != result.run_id
             assert again.plant_stats['run'] == again.run_id
         assert owner.starts == 4
-    assert_equals_oracle(run, str(tmp_path / 'attached'))
-    assert_equals_oracle(run, str(tmp_path / 'again'))
+    assert_bag_equals_oracle(tmp_path / 'attached', run)
+    assert_bag_equals_oracle(tmp_path / 'again', run)
 
 
 def test_smartbeam_up_and_run_attach(tmp_path, ros_domain):
@@ -137,4 +129,4 @@ def test_smartbeam_up_and_run_attach(tmp_path, ros_domain):
         up.wait(timeout=60)
     assert up.returncode == 0, up.stderr.read()
     for i, controller in enumerate(('pd', 'psmc_aac')):
-        assert_equals_oracle(cfg_for(controller, 'impulse', duration=0.3), str(tmp_path / f'r{i}'))
+        assert_bag_equals_oracle(tmp_path / f'r{i}', cfg_for(controller, 'impulse', duration=0.3))

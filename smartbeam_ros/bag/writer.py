@@ -148,6 +148,19 @@ class BagWriter:
         self._topics[name] = {'type': type_name, 'channel': channel, 'qos': profiles,
                               'hash': type_hash, 'count': 0, 'seq': 0}
 
+    def set_run_config(self, config: dict) -> None:
+        """Store the run configuration of a bag opened without one (a recorder that learnt it
+        from the nodes after the start); a bag that has one keeps it."""
+        if self.metadata:
+            return
+        try:
+            config_json = json.dumps(config, sort_keys=True, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise BagError(f'{self.path}: run configuration is not JSON-serialisable ({exc})') from None
+        self.add_metadata(CONFIG_RECORD, {CONFIG_KEY: config_json})
+        self.metadata = dict(config)
+        self.custom_data[CUSTOM_DATA_KEY] = config_json
+
     def add_metadata(self, name: str, data: Mapping[str, Any]) -> None:
         """An MCAP Metadata record; non-string values are stored as JSON text."""
         self._check_open()

@@ -9,22 +9,32 @@ from ..runconfig import RunConfig, build_run_config
 
 
 def add_run_arguments(p, with_mode: bool = False) -> None:
-    from ..controllers import CONTROLLER_TYPES
+    from ..controllers import CONTROLLER_PARAMS, CONTROLLER_TYPES
+    from ..disturbance import DISTURBANCE_PARAMS
     from ..experiment import DEFAULT_DURATION
     from ..locations import preset_names
+    from ..node_params import PLANT_NODE, node_table
     from ..runconfig import DISTURBANCE_PRESET_PREFIX
+    # The defaults named here are the specs' own, so the help cannot drift from them.
+    plant = node_table(PLANT_NODE)
     p.add_argument('--controller', choices=CONTROLLER_TYPES, default=None,
-                   help='control law (default: controller_type from the parameter files, else off)')
+                   help='control law (default: controller_type from the parameter files, '
+                        f"else {CONTROLLER_PARAMS['controller_type'].default})")
     p.add_argument('--disturbance', choices=tuple(preset_names(DISTURBANCE_PRESET_PREFIX)), default=None,
                    help='disturbance preset: impulse = 1 N for 1 s (abstract), impulse_10n = '
-                        '10 N for 2 s (section 3.2), sine = 0.5 N at 20 Hz, none')
+                        '10 N for 2 s (section 3.2), sine = 0.5 N at 20 Hz, none (default: the '
+                        'disturbance.* parameters of the parameter files, else the preset '
+                        f"{DISTURBANCE_PARAMS['disturbance.type'].default})")
     p.add_argument('--duration', type=float, default=None, metavar='S',
-                   help=f'simulated time in seconds (default {DEFAULT_DURATION:g})')
+                   help=f'simulated time in seconds (default: duration from the parameter files, '
+                        f'else {DEFAULT_DURATION:g})')
     p.add_argument('--rate', type=float, default=None, metavar='HZ',
-                   help='sample rate in Hz (default 1000)')
+                   help='sample rate in Hz (default: sample_rate from the parameter files, else '
+                        f"{plant['sample_rate'].default:g})")
     if with_mode:
         p.add_argument('--mode', choices=('lockstep', 'realtime'), default=None,
-                       help='lockstep (simulated time, default) or realtime (wall clock)')
+                       help='lockstep (simulated time) or realtime (wall clock) (default: mode from '
+                            f"the parameter files, else {plant['mode'].default})")
     p.add_argument('--params-file', action='append', default=[], dest='params_files', metavar='F',
                    help='ROS 2 parameter file (repeatable; later files win)')
     p.add_argument('-p', '--param', action='append', default=[], dest='overrides',
@@ -85,3 +95,10 @@ def print_metrics(result: dict, out) -> None:
         lf = m.get('voltage_limit_fraction') or [0.0] * len(m['v_peak'])
         print(f'{j + 1:<5} {number(m["v_peak"][j]):<13} {number(m["v_rms"][j]):<13} {number(lf[j])}',
               file=out)
+    for e in result.get('events') or []:
+        print(f"switch at {e['t']:g} s (sample {e['k']}): {e['node']} {e['name']} = {e['value']}", file=out)
+    for seg in result.get('segments') or []:
+        sm = seg['metrics']
+        print(f"segment {seg['t_start']:.3f} .. {seg['t_end']:.3f} s (from {seg['after']}): q_rms "
+              + ', '.join(number(v) for v in sm['q_rms']) + '; v_rms '
+              + ', '.join(number(v) for v in sm['v_rms']) + ' V', file=out)

@@ -36,8 +36,10 @@ def run(args) -> int:
             print(f'smartbeam simulate: warning: {warning}', file=sys.stderr)
     else:
         result = run_in_process(cfg, None, source='simulate')
-    report = {'controller': cfg.controller, 'disturbance': cfg.disturbance,
-              'sample_rate': cfg.sample_rate, 'duration': cfg.duration, 'metrics': result.metrics}
+    from ..analysis import switched_label
+    report = {'controller': switched_label(cfg.controller, result.events), 'disturbance': cfg.disturbance,
+              'sample_rate': cfg.sample_rate, 'duration': cfg.duration, 'metrics': result.metrics,
+              'events': result.events, 'segments': result.segments}
     if args.out:
         report['bag'] = out.path
     if args.json:

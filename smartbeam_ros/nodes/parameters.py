@@ -20,6 +20,7 @@ import difflib
 import sys
 from typing import Any, Callable, Mapping
 
+from ..node_params import ROS_OWNED
 from ..params import ConfigError, ParamSpec, load_param_file, parse_override
 
 _PARAM_TYPES = {
@@ -28,8 +29,6 @@ _PARAM_TYPES = {
     'int_array': 'PARAMETER_INTEGER_ARRAY', 'string_array': 'PARAMETER_STRING_ARRAY',
 }
 _BIG = sys.float_info.max
-# Parameters rclpy declares on every node itself.
-ROS_OWNED = frozenset({'use_sim_time', 'start_type_description_service'})
 
 
 def descriptor(spec: ParamSpec):

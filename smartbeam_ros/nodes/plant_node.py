@@ -122,7 +122,7 @@ class PlantNode:
         apply_realtime_priority(node, p['realtime_priority'])
         node.get_logger().info(
             f'{self.N} modes, {self.Na} actuators, {self.Ns} sensors, {p["mode"]} at {self.rate:g} Hz; '
-            + (f'run {self.run}; waiting for {p["peers.controller"]}, {p["peers.disturbance"]}'
+            + (f'waiting for {p["peers.controller"]}, {p["peers.disturbance"]}'
                + (' and recorder' if p['wait_for_recorder'] else '') if self.autostart else
                'a graph that stays up: each lifecycle activate starts a run'))
         self._rclpy = rclpy
@@ -511,7 +511,7 @@ class PlantNode:
                                   sensors=self.Ns, actuators=self.Na)
         self._status('running', **self._running_body)
         self._loop_started = time.monotonic()
-        self.node.get_logger().info(f'graph connected; running {self.p["mode"]} at {self.rate:g} Hz'
+        self.node.get_logger().info(f'graph connected; run {self.run}: {self.p["mode"]} at {self.rate:g} Hz'
                                     + (f' for {self.n_steps} steps' if self.n_steps else ''))
         if self.lockstep:
             self._spin_lockstep(executor)

@@ -29,12 +29,13 @@ import sys
 import time
 
 from .. import completeness, topics
-from ..node_params import RECORDER_NODE, node_table
+from ..node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE, node_table
 from ..params import ConfigError
+from ..runconfig import run_config_from_node_values
 from ..qos import data_qos, latched_qos
 from ..steps import PeerFilter
 from .common import STOP_REASON, FastSpinner, run_node, running, steady_clock
-from .parameters import install_validator, make_node
+from .parameters import install_validator, make_node, plain
 from .tagged import Drops
 
 SUMMARY = 'Records the beam topics into a rosbag2-compatible MCAP bag directory.'
@@ -43,6 +44,7 @@ _LATCHED = (topics.PLANT_STATUS, topics.EMERGENCY_STOP)
 _DRAIN_TIMEOUT_S = 10.0   # after the plant's end, at most this long for the last messages
 _QUIET_S = 0.3            # real time: the streams are drained when quiet this long
 _PLANT_GONE_S = 2.0       # a plant without a final status, unseen this long, is gone
+_ASK_S = 5.0              # hand-started graph: how long the nodes may take to give their parameters
 _TAG_BYTES = re.compile(rb'k=(\d+) run=[0-9A-Za-z_-]*\x00')
 
 
@@ -100,6 +102,8 @@ class RecorderNode:
         self.status_sub = node.create_subscription(String, topics.PLANT_STATUS, self._on_status,
                                                    latched_qos())
         self._String = String
+        self._clients: dict[str, object] = {}
+        self.config_source = None
         self.exit_code = 0
         self.writer = None
         self.start_requested = False
@@ -136,6 +140,9 @@ class RecorderNode:
         self.closed = False
         self.failed_write = None
         self._plant_seen = time.monotonic()
+        self._asked: dict[str, object] = {}       # node -> the pending GetParameters future
+        self._answers: dict[str, dict] = {}       # node -> {name: value}
+        self._ask_until = None
 
     def _open(self) -> None:
         """The bag of one run, at ``output`` with ``run_config``; raises ConfigError."""
@@ -147,6 +154,8 @@ class RecorderNode:
         except ValueError:
             raise ConfigError(f'{RECORDER_NODE}: parameter run_config is not valid JSON') from None
         self.run_id = run_config.get('run_id') if isinstance(run_config, dict) else None
+        # A hand-started graph gives none: it is asked of the nodes once they are found.
+        self.config_source = 'run_config parameter' if run_config else None
         self.writer = self._BagWriter(p['output'], chunk_size=p['chunk_size'],
                                       chunk_duration=p['chunk_duration'], metadata=run_config)
         self.out = self.writer.path
@@ -257,6 +266,58 @@ class RecorderNode:
             self.ready = True
             self._report('ready' + (f' {self.run_id}' if self.run_id else ''))
             self.node.get_logger().info('all recorded topics connected')
+            if self.config_source is None:
+                self._ask_until = time.monotonic() + _ASK_S
+
+    # ------------------------------------------------------------ the run's configuration
+    def _ask_config(self) -> None:
+        """A hand-started graph: the run's configuration, from the plant's, the controller's
+        and the disturbance's parameter services (GetParameters, as ``ros2 param dump``), stored
+        in the bag as smartbeam run stores its own, so the bag analyses the same."""
+        if self._ask_until is None or self.config_source is not None or self.closed:
+            return
+        from rclpy.parameter import parameter_value_to_python
+        from rclpy.parameter_client import AsyncParameterClient
+        roles = {PLANT_NODE: self.p['peers.plant'], CONTROLLER_NODE: self.p['peers.controller'],
+                 DISTURBANCE_NODE: self.p['peers.disturbance']}
+        for table_node, name in roles.items():
+            if table_node in self._answers or table_node in self._asked:
+                continue
+            client = self._clients.get(name)
+            if client is None:
+                client = self._clients[name] = AsyncParameterClient(self.node, name)
+            if client.services_are_ready():
+                self._asked[table_node] = (client.get_parameters(sorted(node_table(table_node))),
+                                           sorted(node_table(table_node)))
+        for table_node, (future, names) in list(self._asked.items()):
+            if future.done():
+                del self._asked[table_node]
+                response = future.result()
+                if response is not None:
+                    values = {n: parameter_value_to_python(v) for n, v in zip(names, response.values)}
+                    self._answers[table_node] = {n: plain(v) for n, v in values.items() if v is not None}
+        if len(self._answers) == len(roles):
+            try:
+                cfg = run_config_from_node_values(self._answers)
+                config = cfg.to_dict('graph')
+                config.update(run_id=(self.run or {}).get('run'), source='graph (hand-started)')
+                self.writer.set_run_config(config)
+            except ConfigError as exc:
+                self._config_unknown(str(exc))
+                return
+            except self._BagError as exc:
+                self._write_failed(exc)
+                return
+            self.config_source = 'parameter services'
+            self.mode = cfg.mode
+        elif time.monotonic() > self._ask_until:
+            silent = [roles[n] for n in roles if n not in self._answers]
+            self._config_unknown(f'{", ".join(silent)} did not answer GetParameters within {_ASK_S:g} s')
+
+    def _config_unknown(self, why: str) -> None:
+        self.config_source = f'unknown: {why}'
+        self.node.get_logger().warning(f'the run configuration is not in the bag ({why}); '
+                                       'analysis will call controller and disturbance unknown')
 
     def _report(self, text: str) -> None:
         msg = self._String()
@@ -317,6 +378,7 @@ class RecorderNode:
         while running(self.node) and self.final is None and not self.failed_write and not self.closed:
             executor.spin_once(0.1)
             self._release_held()
+            self._ask_config()
             if self._plant_gone():
                 self.problems.append(f'{self.peers[topics.SENSOR].expected if topics.SENSOR in self.peers else "the plant"} '
                                      'disappeared without announcing the end of its run')
@@ -359,7 +421,8 @@ class RecorderNode:
                             f'(gid {gid.hex()[:12]}) were not recorded')
         foreign = {t: dict(p.foreign) for t, p in self.peers.items() if p.foreign}
         return {'complete': bool(complete) and not self.problems, 'problems': problems,
-                'counts': dict(self.counts), 'foreign': foreign}
+                'counts': dict(self.counts), 'foreign': foreign,
+                'run_config': self.config_source or 'unknown: the graph was never complete'}
 
     def close(self):
         if self.writer is not None and not self.closed:

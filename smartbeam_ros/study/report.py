@@ -20,6 +20,12 @@ PAPER_REFERENCE = ('"Proxy-Based Sliding Mode Vibration Control with an Adaptive
                    'supported beam with two piezo patches)')
 
 CONTROLLER_NAMES = {'off': 'open loop', 'pd': 'PD', 'psmc_aac': 'PSMC+AAC'}
+SWITCH = ' -> '   # analysis labels a switched run 'pd -> psmc_aac'
+
+
+def controller_name(controller: str) -> str:
+    """The reader's name of a run's controller; a switched run names each law in turn."""
+    return SWITCH.join(CONTROLLER_NAMES.get(c, c) for c in str(controller).split(SWITCH))
 
 
 def _pct(r) -> str:
@@ -173,7 +179,7 @@ def metrics_table(rows: list[dict]) -> str:
         cells = [short_value(r['params'].get(n)) if n in r['params'] else '-' for n in extra]
         if switched:
             cells.append(switches_text(r.get('events') or []) or '-')
-        body.append([r['name'], CONTROLLER_NAMES.get(r['controller'], r['controller']), r['disturbance']]
+        body.append([r['name'], controller_name(r['controller']), r['disturbance']]
                     + cells + [numbers(m['q_peak']), numbers(m['q_rms']),
                      numbers(m['settling_time_s']) if transient else 'n/a',
                      'n/a' if transient else numbers(m['steady_state_amplitude']),
@@ -335,15 +341,16 @@ def render_report(summary: dict, rows: list[dict]) -> str:
     ctrl_done = set()
     w('### Controllers (controller_node)\n')
     for r in rows:
-        if r['controller'] in ctrl_done:
-            continue
-        ctrl_done.add(r['controller'])
-        cp = r['_controller_params']
-        names = _GAINS.get(r['controller'], ())
-        w(f'**{CONTROLLER_NAMES.get(r["controller"], r["controller"])}** (`controller_type: {r["controller"]}`)'
-          + (': no feedback.\n' if not names else '\n'))
-        if names:
-            w((_param_table(cp, names, CONTROLLER_PARAMS)))
+        for law in str(r['controller']).split(SWITCH):
+            if law in ctrl_done:
+                continue
+            ctrl_done.add(law)
+            cp = r['_controller_params']
+            names = _GAINS.get(law, ())
+            w(f'**{CONTROLLER_NAMES.get(law, law)}** (`controller_type: {law}`)'
+              + (': no feedback.\n' if not names else '\n'))
+            if names:
+                w((_param_table(cp, names, CONTROLLER_PARAMS)))
         own = {k: cp[k] for k in MODEL_PARAMS if k in cp and cp[k] != plant_p.get(k)}
         if own:
             w('Controller model differs from the plant: '
