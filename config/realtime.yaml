@@ -18,6 +18,7 @@ disturbance_node:
   ros__parameters:
     trigger: timer                # its own wall-clock timer, aligned to the plant's t0
     qos_depth: 10000
+    realtime_priority: 20
     use_sim_time: false
 recorder_node:
   ros__parameters:

@@ -854,14 +854,11 @@ def run_conformance(exe: str, ros_args=(), mode: str = 'lockstep', domain_id: in
     """Run every check against the plant executable ``exe`` (resolve_plant's result)."""
     if mode not in ('lockstep', 'realtime'):
         raise ConfigError(f'--mode {mode!r} is invalid; allowed: lockstep, realtime')
+    from .locations import check_domain_id
     if domain_id is None:
-        text = os.environ.get('ROS_DOMAIN_ID', '0') or '0'
-        try:
-            domain_id = int(text)
-        except ValueError:
-            raise ConfigError(f'ROS_DOMAIN_ID = {text!r} is invalid; allowed: 0..232') from None
-    if not 0 <= domain_id <= 232:
-        raise ConfigError(f'--domain-id {domain_id} is invalid; allowed: 0..232')
+        domain_id = check_domain_id(os.environ.get('ROS_DOMAIN_ID', '0') or '0', 'ROS_DOMAIN_ID')
+    else:
+        domain_id = check_domain_id(domain_id)
     if n_actuators is not None and n_actuators < 1:
         raise ConfigError(f'--actuators {n_actuators} is invalid; allowed: >= 1')
     from .locations import ensure_ament_prefix

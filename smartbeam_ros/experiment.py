@@ -221,8 +221,8 @@ def node_parameters(cfg: RunConfig, out_dir: str, run_id: str, allow_unstable: b
     # Real time must never block on a slow or dead subscriber: bounded queues (qos.realtime_depth).
     from .qos import realtime_depth
     qos_depth = 0 if lockstep else realtime_depth(cfg.sample_rate)
-    # In real time the loop's two ends get SCHED_FIFO where the machine allows
-    # it, so the recorder and the rest of the machine cannot delay a command.
+    # In real time the loop (plant, controller and the force) gets SCHED_FIFO where the machine
+    # allows it, so the recorder and the rest of the machine cannot delay a command or a force.
     priority = 0 if lockstep else realtime_priority
     plant_model = {k: v for k, v in cfg.plant.items() if k in MODEL_PARAMS}
     return {
@@ -234,7 +234,7 @@ def node_parameters(cfg: RunConfig, out_dir: str, run_id: str, allow_unstable: b
                           'stability.plant_model': json.dumps(plant_model),
                           'stability.allow_unstable': bool(allow_unstable)},
         DISTURBANCE_NODE: {'use_sim_time': lockstep, 'trigger': 'clock' if lockstep else 'timer',
-                           'qos_depth': qos_depth},
+                           'qos_depth': qos_depth, 'realtime_priority': priority},
         RECORDER_NODE: {'use_sim_time': lockstep, 'output': os.path.abspath(out_dir),
                         'run_config': json.dumps(run_config), 'qos_depth': qos_depth},
     }

@@ -17,7 +17,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from .locations import find_executable
+from .locations import check_domain_id, find_executable
 
 
 def _die_with_parent() -> None:
@@ -34,8 +34,9 @@ def ros_env(domain_id: int | None = None) -> dict[str, str]:
     env = dict(os.environ)
     # Loopback unless the user chose otherwise: never multicast on the network.
     env.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    check_domain_id(env.get('ROS_DOMAIN_ID'), 'ROS_DOMAIN_ID')
     if domain_id is not None:
-        env['ROS_DOMAIN_ID'] = str(domain_id)
+        env['ROS_DOMAIN_ID'] = str(check_domain_id(domain_id))
     env.setdefault('PYTHONUNBUFFERED', '1')
     return env
 

@@ -90,6 +90,7 @@ class LiveGraph:
         self.base: RunConfig | None = None
         self.client = None
         self.starts = 0                # node processes started, over the graph's life
+        self.start_times: list[float] = []   # s from starting the processes to all answering
         self.work = None
         self._plant_lines: list[str] = []
 
@@ -100,6 +101,7 @@ class LiveGraph:
         from .graph import Graph, ros_env
         if self.graph is not None:
             self.stop()
+        began = time.monotonic()
         self.work = tempfile.mkdtemp(prefix='smartbeam_graph_')
         log_dir = self.keep_logs or self.work
         if self.keep_logs:
@@ -126,6 +128,7 @@ class LiveGraph:
             dead = self._dead()
             self.stop()
             raise ConfigError('the graph did not come up: ' + (dead or 'a node did not answer')) from None
+        self.start_times.append(time.monotonic() - began)
 
     def attach(self, cfg: RunConfig) -> None:
         """Use nodes started elsewhere (smartbeam up, ros2 run); ConfigError naming a missing

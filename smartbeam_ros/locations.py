@@ -109,3 +109,23 @@ def preset_file(prefix: str, name: str) -> str:
         raise ConfigError(f'{prefix.rstrip("_")} preset {name!r} is unknown; allowed: one of '
                           + ', '.join(preset_names(prefix)))
     return path
+
+
+# Fast DDS maps a domain to UDP ports 7400 + 250 d + ...: above 232 they pass 65535 and the
+# participant cannot start (ROS 2 recommends 0-101 on Linux, clear of the ephemeral ports).
+MAX_DOMAIN_ID = 232
+
+
+def check_domain_id(domain_id, where: str = '--domain-id') -> int | None:
+    """A usable ROS domain id (or None: the environment's); ConfigError otherwise."""
+    from .params import ConfigError
+    if domain_id is None or domain_id == '':
+        return None
+    try:
+        value = int(domain_id)
+    except (TypeError, ValueError):
+        value = None
+    if value is None or str(value) != str(domain_id).strip() or not 0 <= value <= MAX_DOMAIN_ID:
+        raise ConfigError(f'{where} {domain_id!r} is invalid; allowed: an integer 0-{MAX_DOMAIN_ID} '
+                          '(0-101 recommended)')
+    return value

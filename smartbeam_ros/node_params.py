@@ -140,7 +140,7 @@ DISTURBANCE_LOOP_PARAMS = spec_table([
     ParamSpec('trigger', 'clock', 'string',
               'clock: one value per /clock tick (lockstep); timer: own wall-clock timer (real time)',
               choices=('clock', 'timer')),
-    ParamSpec('realtime_lead', 0.05, 'double',
+    ParamSpec('realtime_lead', 0.2, 'double',
               "trigger timer: h(t_k) is published this long before sample k is due on the plant's "
               'clock, so a disturbance node scheduled late by less than that still acts on time; a '
               'force parameter change takes effect about this long after it is accepted', 's',
@@ -217,7 +217,8 @@ def _tables() -> dict[str, dict[str, ParamSpec]]:
                           **CONTROLLER_PARAMS},
         # The force can be changed while running; the node's loop cannot.
         DISTURBANCE_NODE: {**DISTURBANCE_PARAMS,
-                           **_read_only({'qos_depth': QOS_DEPTH, **DISTURBANCE_LOOP_PARAMS,
+                           **_read_only({'qos_depth': QOS_DEPTH, 'realtime_priority': REALTIME_PRIORITY,
+                                         **DISTURBANCE_LOOP_PARAMS,
                                          'peers.plant': PEER_PLANT})},
         RECORDER_NODE: _read_only({'qos_depth': QOS_DEPTH, **RECORDER_PARAMS, 'peers.plant': PEER_PLANT,
                                    'peers.controller': PEER_CONTROLLER,

@@ -31,7 +31,9 @@ class GraphClient:
         from rclpy.executors import SingleThreadedExecutor
         self._rclpy = rclpy
         self.ctx = rclpy.Context()
-        rclpy.init(context=self.ctx, domain_id=domain_id)
+        from .locations import check_domain_id
+        check_domain_id(os.environ.get('ROS_DOMAIN_ID'), 'ROS_DOMAIN_ID')
+        rclpy.init(context=self.ctx, domain_id=check_domain_id(domain_id))
         self.node = rclpy.create_node(name, context=self.ctx, start_parameter_services=False)
         self.executor = SingleThreadedExecutor(context=self.ctx)
         self.executor.add_node(self.node)

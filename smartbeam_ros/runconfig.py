@@ -218,6 +218,7 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
     dist_name = disturbance
     if dist_name is None:
         dist_name = _preset_name(views[DISTURBANCE_NODE], presets)
+    _check_disturbance_in_record(views[DISTURBANCE_NODE], plant['sample_rate'], plant['duration'])
     from .events import schedule
     changes = schedule(list(events), views, plant['sample_rate'],
                        int(round(plant['duration'] * plant['sample_rate'])))
@@ -244,6 +245,22 @@ def run_config_from_node_values(values: dict[str, dict[str, Any]]) -> RunConfig:
                      disturbance=_preset_name(views[DISTURBANCE_NODE], disturbance_presets()),
                      mode=plant['mode'], sample_rate=plant['sample_rate'], duration=plant['duration'],
                      views=views)
+
+
+def _check_disturbance_in_record(dist_view: dict[str, Any], rate: float, duration: float) -> None:
+    """A force that starts after the last sample would leave every metric at zero and look
+    like a run: refused (duration 0 is the plant's 'until stopped', nothing to check)."""
+    from .disturbance import EDGE_TOLERANCE_S, Disturbance
+    n = int(round(duration * rate))
+    if n <= 0:
+        return
+    dist = Disturbance(dist_view, source=DISTURBANCE_NODE)
+    last = (n - 1) / rate
+    if dist.kind != 'none' and dist.start > last + EDGE_TOLERANCE_S:
+        raise ConfigError(f'parameter disturbance.{dist.kind}.start = {dist.start:g} s is after the '
+                          f'last sample of the run (t = {last:g} s of {duration:g} s), so the beam '
+                          f'would never be disturbed; allowed: a start at most {last:g} s or a '
+                          'longer duration')
 
 
 def _preset_name(dist_view: dict[str, Any], presets: dict[str, dict[str, Any]]) -> str:

@@ -41,6 +41,11 @@ def test_json_contract_and_pd_beats_open_loop():
     (['--controller', 'pd', '--params-file', '/nonexistent.yaml'], '/nonexistent.yaml'),
     # The paper's Kd at 100 Hz gives an unstable sampled loop: refused with the reason.
     (['--controller', 'pd', '--rate', '100'], 'spectral radius'),
+    # A force that starts after the last sample: every metric would be 0, and look like a run.
+    (['--disturbance', 'impulse', '--duration', '1', '-p', 'disturbance.impulse.start:=5.0'],
+     'disturbance.impulse.start = 5 s is after the last sample'),
+    (['--disturbance', 'sine', '--duration', '1', '-p', 'disturbance.sine.start:=1.0'],
+     'disturbance.sine.start = 1 s is after the last sample'),
 ])
 def test_bad_input_is_one_line_exit_2(args, word):
     p = smartbeam('simulate', *args)

@@ -130,9 +130,13 @@ def test_graph_events_equal_the_oracle_and_the_bag_records_them(tmp_path, ros_do
     from rcl_interfaces.msg import ParameterEvent
     cfg = config()
     out = str(tmp_path / 'bag')
-    result = run_through_graph(cfg, out, domain_id=ros_domain)
+    logs = tmp_path / 'logs'
+    result = run_through_graph(cfg, out, domain_id=ros_domain, keep_logs=str(logs))
     assert result.ok, result.errors
     assert result.complete is True, result.problems
+    # an accepted change is logged with the sample it took effect at, by the node that owns it
+    assert 'in effect from sample 700: pd.kd = [50.0]' in (logs / 'controller_node.log').read_text()
+    assert 'in effect from sample 900: disturbance.impulse.peak' in (logs / 'disturbance_node.log').read_text()
     reader = BagReader(out)
     _, state = reader.arrays(topics.MODAL_STATE)
     sim, _ = simulate_config(cfg)

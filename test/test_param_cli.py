@@ -3,6 +3,7 @@
 Each answer is checked through the tester's own service calls (a second client),
 and a dump is checked by starting a node from it.
 """
+import os
 import subprocess
 import sys
 
@@ -90,3 +91,20 @@ def test_bad_arguments_are_one_line_errors():
                  ('dump', 'controller_node', 'x', 'y'), ('get', 'controller_node', 'pd.kp', '3')):
         one_line_error(param(0, *args))
     one_line_error(param(None, 'list', 'controller_node', '--domain-id', '999'), '999')
+
+
+def test_a_domain_id_fast_dds_cannot_use_is_refused_by_every_command(tmp_path):
+    # 233 and above: Fast DDS's port numbers pass 65535 and the participant cannot start.
+    for args in (['run', '--out', str(tmp_path / 'b'), '--domain-id', '233'],
+                 ['study', '--out', str(tmp_path / 's'), '--domain-id', '250'],
+                 ['up', '--domain-id', '-1'], ['estop', '--domain-id', '300'],
+                 ['param', 'list', 'controller_node', '--domain-id', '233']):
+        p = subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli', *args], capture_output=True,
+                           text=True, timeout=60)
+        assert p.returncode == 2, (args, p.stderr)
+        assert p.stderr.strip().splitlines() == [p.stderr.strip()] and 'allowed: an integer 0-232' in p.stderr
+    assert not (tmp_path / 'b').exists() and not (tmp_path / 's').exists()
+    env = dict(os.environ, ROS_DOMAIN_ID='abc')
+    p = subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli', 'run', '--out', str(tmp_path / 'c')],
+                       capture_output=True, text=True, timeout=60, env=env)
+    assert p.returncode == 2 and "ROS_DOMAIN_ID 'abc' is invalid" in p.stderr, p.stderr

@@ -148,7 +148,10 @@ def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_doma
                 <= sensor_at.get(k + 1, 0))
     assert certain >= 150  # the gap and the late ones, as designed
     assert certain <= rt['deadline_misses'] <= certain + maybe + 1, (rt, certain, maybe)
-    assert 45 <= rt['commands_late'] <= 50 + maybe + 5, rt
+    # Late (older than max_command_age when the plant takes it): the 50 held back, and on a
+    # loaded machine prompt answers the plant could not take in time - at most those that
+    # went out after (or just before) it published the next sample, which are misses too.
+    assert 45 <= rt['commands_late'] <= 50 + (certain - 150) + maybe + 5, (rt, certain, maybe)
     # every command sent was accepted, or refused as late or as older than one already taken
     # (a late one overtaken by the next prompt answer): none lost, none applied twice
     stats = json.loads(next(line for line in out.splitlines() if line.startswith('stats '))[6:])

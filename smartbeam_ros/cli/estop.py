@@ -26,8 +26,8 @@ def register(subparsers):
 
 def run(args) -> int:
     from ..params import ConfigError
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        raise ConfigError(f'--domain-id {args.domain_id} is invalid; allowed: 0..232')
+    from ..locations import check_domain_id
+    check_domain_id(args.domain_id)
     if not args.timeout > 0:
         raise ConfigError(f'--timeout {args.timeout!r} is invalid; allowed: > 0 s')
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')

@@ -47,8 +47,8 @@ def run(args) -> int:
         raise ConfigError(f'param {args.verb} takes no VALUE; allowed: smartbeam param set NODE NAME VALUE')
     if args.verb in ('list', 'dump') and args.name:
         raise ConfigError(f'param {args.verb} takes no NAME; allowed: smartbeam param {args.verb} NODE')
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        raise ConfigError(f'--domain-id {args.domain_id} is invalid; allowed: 0..232')
+    from ..locations import check_domain_id
+    check_domain_id(args.domain_id)
     node = args.node.lstrip('/')
     with GraphClient('smartbeam_param', args.domain_id) as client:
         client.wait_for(node, args.timeout)

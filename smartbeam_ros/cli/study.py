@@ -36,8 +36,8 @@ def register(subparsers):
 def run(args) -> int:
     from ..params import ConfigError
     from ..study import load_study, run_study
-    if args.domain_id is not None and not 0 <= args.domain_id <= 232:
-        raise ConfigError(f'--domain-id {args.domain_id} is invalid; allowed: 0..232')
+    from ..locations import check_domain_id
+    check_domain_id(args.domain_id)
     study = load_study(args.study)
     summary = run_study(study, args.out, overwrite=args.overwrite, domain_id=args.domain_id,
                         in_process=args.in_process)

@@ -131,7 +131,9 @@ class ControllerNode:
         self.controller.set_params(changes)
         self.announce.update(changes)
         self.node.get_logger().info('parameter change accepted, in effect from the next sample: '
-                                    + ', '.join(f'{k} = {v!r}' for k, v in changes.items()))
+                                    + ', '.join(f'{k} = {v!r}' for k, v in changes.items())
+                                    + (f' (the last sample computed was {self.last[0]})'
+                                       if self.last else ''))
 
     # ------------------------------------------------------------ samples
     def spin(self):
@@ -185,6 +187,9 @@ class ControllerNode:
             msg = self._String()
             msg.data = topics.parameter_change_message(CONTROLLER_NODE, run, k, self.announce)
             self.changes_pub.publish(msg)
+            if k > 0:   # k = 0 is the run's configuration, not a change
+                self.node.get_logger().info(f'run {run}: in effect from sample {k}: ' + ', '.join(
+                    f'{name} = {value!r}' for name, value in self.announce.items()))
             self.announce = {}
 
     def _new_run(self, run: str) -> None:

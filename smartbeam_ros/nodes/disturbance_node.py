@@ -10,7 +10,7 @@ ends.
 
 trigger = clock (lockstep): one value per /clock tick of the plant, for the
 sample whose time the tick carries. trigger = timer (real time): h(t_k) is
-published realtime_lead (50 ms) ahead of sample k on the plant's clock; the
+published realtime_lead (200 ms) ahead of sample k on the plant's clock; the
 plant keeps the values by sample and applies h(k) at the tick that ends
 sample k, so a disturbance node that is scheduled late by less than that
 still acts on time. A force parameter change then takes effect about
@@ -30,7 +30,7 @@ from ..node_params import DISTURBANCE_NODE, node_table
 from ..qos import data_qos, events_qos, latched_qos
 from ..simulation import sample_time_ns
 from ..steps import PeerFilter
-from .common import FastSpinner, run_node, running
+from .common import FastSpinner, apply_realtime_priority, run_node, running
 from .parameters import install_validator, make_node
 from .tagged import Drops, TaggedPublisher
 
@@ -56,6 +56,8 @@ class DisturbanceNode:
         self._force_names = set(DISTURBANCE_PARAMS)
         self.disturbance = Disturbance(self.p)
         install_validator(node, self.specs, check=self._check, apply=self._apply)
+        # In real time the force is part of the loop: scheduled late, its values miss their samples.
+        apply_realtime_priority(node, self.p['realtime_priority'])
         qos = data_qos(self.p['qos_depth'])
         self.pub = TaggedPublisher(node, topics.DISTURBANCE, topics.layout(topics.DISTURBANCE), qos)
         self._String = String
@@ -102,6 +104,9 @@ class DisturbanceNode:
             msg.data = topics.parameter_change_message(DISTURBANCE_NODE, self.run['run'], k,
                                                        self.announce)
             self.changes_pub.publish(msg)
+            if k > 0:   # k = 0 is the run's configuration, not a change
+                self.node.get_logger().info(f"run {self.run['run']}: in effect from sample {k}: " + ', '.join(
+                    f'{name} = {value!r}' for name, value in self.announce.items()))
             self.announce = {}
 
     # ------------------------------------------------------------ lockstep

@@ -57,7 +57,8 @@ from .tagged import Held, TaggedInput, TaggedPublisher
 SUMMARY = ('Galerkin modal beam with piezo patches: publishes sensor voltages and the modal '
            'state, applies actuator voltages and the disturbance (lockstep or real time).')
 
-_RT_START_DELAY_S = 0.5   # real time: sample 0 this long after 'running' is announced
+_RT_START_DELAY_S = 1.0   # real time: sample 0 this long after 'running' is announced (its
+                          # delivery to the disturbance node took up to 0.5 s on a loaded machine)
 _MAX_LOOKAHEAD = 100_000  # a disturbance value more samples ahead than this is bogus
 
 

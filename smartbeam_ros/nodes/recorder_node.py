@@ -43,6 +43,7 @@ SUMMARY = 'Records the beam topics into a rosbag2-compatible MCAP bag directory.
 _LATCHED = (topics.PLANT_STATUS, topics.EMERGENCY_STOP)
 _DRAIN_TIMEOUT_S = 10.0   # after the plant's end, at most this long for the last messages
 _QUIET_S = 0.3            # real time: the streams are drained when quiet this long
+_QUIET_INCOMPLETE_S = 1.0  # real time, a check that still fails: nothing came for this long
 _PLANT_GONE_S = 2.0       # a plant without a final status, unseen this long, is gone
 _ASK_S = 5.0              # hand-started graph: how long the nodes may take to give their parameters
 _TAG_BYTES = re.compile(rb'k=(\d+) run=[0-9A-Za-z_-]*\x00')
@@ -411,6 +412,8 @@ class RecorderNode:
                 break
             if self.final.get('state') != 'done' and time.monotonic() - quiet_since > _QUIET_S:
                 break  # an ended run will not complete: keep what came
+            if not lockstep and time.monotonic() - quiet_since > _QUIET_INCOMPLETE_S:
+                break  # real time: what was sent has come; a sample the plant never had will not
 
     def _recording_record(self) -> dict:
         complete, why = (completeness.check(self.final, self._streams(), self.final.get('mode'))

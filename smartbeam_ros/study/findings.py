@@ -69,6 +69,7 @@ def run_row(rec: dict, arun, out: str) -> dict:
         'samples': arun.samples,
         'truncated': arun.truncated,
         'wall_time_s': rec['wall_time_s'],
+        'timing': dict(rec.get('timing') or {}),   # s per phase on the graph (docs/graph.md)
         'n_modes_plant': int(plant_p.get('beam.num_modes', 2)),
         'n_modes_controller': int(ctrl_p.get('beam.num_modes', 2)),
         'metrics': arun.metrics,

@@ -106,7 +106,8 @@ def _run_all(study: Study, cfgs, work: str, out: str, live, in_process: bool, st
             print(f'{label}: warning: {warning}', file=stream, flush=True)
         print(f'{label}: done in {result.wall_time_s:.1f} s (q_rms '
               + ', '.join(f'{v:.3g}' for v in result.metrics['q_rms']) + ')', file=stream, flush=True)
-        records.append({'spec': spec, 'cfg': cfg, 'bag': bag, 'wall_time_s': result.wall_time_s})
+        records.append({'spec': spec, 'cfg': cfg, 'bag': bag, 'wall_time_s': result.wall_time_s,
+                        'timing': result.timing})
 
     print(f'analysis: metrics table and figures into {out}', file=stream, flush=True)
     from ..recordings import analyze_bags
@@ -126,6 +127,7 @@ def _run_all(study: Study, cfgs, work: str, out: str, live, in_process: bool, st
         'study': study.to_dict(),
         'execution': 'in_process' if in_process else 'graph',
         'node_processes_started': 0 if live is None else live.starts,
+        'graph_start_s': [] if live is None else list(live.start_times),
         'out': out,
         'started_utc': t_start,
         'wall_time_s': None,
