@@ -387,3 +387,23 @@ def test_msgs_helpers():
     assert array_dims(msg) == DIMS and list(msg.data) == [1.0, 2.0, 3.0, 4.0]
     with pytest.raises(ValueError):
         make_array([1.0, 2.0], DIMS)
+
+
+def test_messages_of_another_width_or_undecodable_are_left_out_and_named(tmp_path):
+    """A publisher that claimed a peer's name with 3-value arrays, and a message that is not a
+    Float64MultiArray: the rest of the topic stays readable, the odd ones are named."""
+    with BagWriter(str(tmp_path / 'mixed')) as w:
+        w.add_topic('/beam/actuator_voltage', FLOAT_ARRAY)
+        for k in range(20):
+            values = [1.0, 2.0, 3.0] if k in (4, 9) else [float(k), -float(k)]
+            w.write_message('/beam/actuator_voltage', make_array(values, [('actuator_voltage_V', len(values),
+                                                                            len(values))]), k)
+        w.write('/beam/actuator_voltage', b'\x00\x01\x00\x00garbage', 20)
+    reader = BagReader(str(tmp_path / 'mixed'))
+    arr = reader.tagged(['/beam/actuator_voltage'])['/beam/actuator_voltage']
+    kept = [k for k in range(20) if k not in (4, 9)]
+    np.testing.assert_array_equal(arr.data, [[float(k), -float(k)] for k in kept])
+    np.testing.assert_array_equal(arr.log_ns, kept)
+    assert any('2 messages (2 with 3 values; the other 18 have 2) left out' in w for w in reader.warnings), \
+        reader.warnings
+    assert any('does not decode as Float64MultiArray' in w for w in reader.warnings), reader.warnings

@@ -157,8 +157,11 @@ def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_doma
     stats = json.loads(next(line for line in out.splitlines() if line.startswith('stats '))[6:])
     refused = stats['inputs']['/beam/actuator_voltage']['refused']
     accounted = rt['commands_received'] + refused.get('late', 0) + refused.get('out of order', 0)
-    # (the answers to the last few samples may arrive after the plant's run has ended)
-    assert len(sent) + 50 - 5 <= accounted <= len(sent) + 50, (rt, refused, len(sent))
+    # (answers that left the tester about when the plant published its last sample may arrive
+    # after its run has ended; on a loaded machine the plant publishes its samples in bursts)
+    last = sensor_at[max(sensor_at)]
+    after_end = sum(1 for k in sent if sent[k] >= last - 2_000_000)
+    assert len(sent) + 50 - after_end - 5 <= accounted <= len(sent) + 50, (rt, refused, len(sent), after_end)
     # latency: the plant's median against the tester's (publication to answer), same clock
     mine = np.array([(sent[k] - sensor_at[k]) / 1e3 for k in sent])
     assert rt['latency_us_p50'] >= np.percentile(mine, 50) * 0.5

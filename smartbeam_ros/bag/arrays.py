@@ -27,7 +27,13 @@ class Tagged:
 
 
 def read_tagged(reader, topics: Iterable[str]) -> dict:
-    """{topic: Tagged} for Float64MultiArray topics, in one pass over the file."""
+    """{topic: Tagged} for Float64MultiArray topics, in one pass over the file.
+
+    A message that does not decode, or has another number of values than most messages of
+    its topic (a foreign publisher that claimed a peer's name, say), is left out and named
+    in ``reader.warnings``: the rest of the recording stays readable."""
+    from collections import Counter
+
     from rclpy.serialization import deserialize_message
     from std_msgs.msg import Float64MultiArray
 
@@ -35,16 +41,17 @@ def read_tagged(reader, topics: Iterable[str]) -> dict:
     for topic in topics:
         check_array_topic(reader, topic)
     cols = {t: ([], [], [], [], []) for t in topics}
+    undecodable = Counter()
     for topic, data, log_ns, pub_ns in reader.messages(topics):
         log, pub, ks, runs, rows = cols[topic]
         try:
             msg = deserialize_message(data, Float64MultiArray)
         except Exception as exc:  # noqa: BLE001 - bad CDR bytes
-            raise BagError(f'{reader.path}: {topic} message {len(rows)} does not decode as '
-                           f'Float64MultiArray ({why(exc)})') from None
-        if rows and len(msg.data) != len(rows[0]):
-            raise BagError(f'{reader.path}: {topic} message {len(rows)} has {len(msg.data)} values, '
-                           f'the first had {len(rows[0])}')
+            undecodable[topic] += 1
+            if undecodable[topic] == 1:
+                reader.warnings.append(f'{reader.path}: {topic}: a message does not decode as '
+                                       f'Float64MultiArray ({why(exc)}); left out')
+            continue
         dims = msg.layout.dim
         tag = parse_sample_label(dims[-1].label) if dims else None
         log.append(log_ns)
@@ -54,10 +61,20 @@ def read_tagged(reader, topics: Iterable[str]) -> dict:
         rows.append(msg.data)
     out = {}
     for topic, (log, pub, ks, runs, rows) in cols.items():
-        width = len(rows[0]) if rows else 0
-        out[topic] = Tagged(np.array(log, dtype=np.int64), np.array(pub, dtype=np.int64),
-                            np.array(ks, dtype=np.int64), runs,
-                            np.array(rows, dtype=float).reshape(len(rows), width))
+        widths = Counter(len(r) for r in rows)
+        width = widths.most_common(1)[0][0] if rows else 0
+        keep = [i for i, r in enumerate(rows) if len(r) == width]
+        if len(keep) < len(rows):
+            odd = ', '.join(f'{n} with {w}' for w, n in sorted(widths.items()) if w != width)
+            reader.warnings.append(f'{reader.path}: {topic}: {len(rows) - len(keep)} messages '
+                                   f'({odd} values; the other {len(keep)} have {width}) left out')
+        out[topic] = Tagged(np.array([log[i] for i in keep], dtype=np.int64),
+                            np.array([pub[i] for i in keep], dtype=np.int64),
+                            np.array([ks[i] for i in keep], dtype=np.int64), [runs[i] for i in keep],
+                            np.array([rows[i] for i in keep], dtype=float).reshape(len(keep), width))
+    for topic, n in undecodable.items():
+        if n > 1:
+            reader.warnings.append(f'{reader.path}: {topic}: {n} messages in all do not decode; left out')
     return out
 
 
