@@ -6,7 +6,9 @@
 2. lockstep throughput of the full graph with recording (steps/s over the
    stepping loop, start-up excluded), and its ratio to the ping-pong rate;
 3. real-time mode at 1 kHz and 2 kHz: deadline-miss fraction and
-   p50/p99/max sensor-to-actuator latency, from the plant's own counters.
+   p50/p99/max sensor-to-actuator latency, from the plant's own counters;
+4. a graph that stays up: the start-up once, then the overhead of each run (every phase
+   of the run protocol but the run and its analysis, docs/graph.md).
 
 Ratios, not absolute numbers, are what compares across these shared machines.
 """
@@ -111,6 +113,29 @@ def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str) ->
     return row
 
 
+def persistent_graph(domain_id, work: str, runs: int = 5, duration: float = 0.3) -> dict:
+    """Many runs on one graph (livegraph.LiveGraph, as a study runs them): the start-up once,
+    then per run the overhead (every phase but the run itself and its analysis) beside the
+    run; the target is at most 0.5 s of overhead per run."""
+    from .livegraph import LiveGraph
+    from .runconfig import build_run_config
+    cfg = build_run_config(controller='pd', disturbance='impulse', duration=duration)
+    rows = []
+    with LiveGraph(domain_id) as live:
+        live.start(cfg)
+        for i in range(runs):
+            result = live.run(cfg, os.path.join(work, f'persistent_{i}'))
+            t = dict(result.timing)
+            rows.append({'ok': result.ok, 'errors': result.errors, 'timing': t,
+                         'overhead_s': sum(v for k, v in t.items() if k not in ('run', 'analysis'))})
+        start = live.start_times[0] if live.start_times else None
+    over = [r['overhead_s'] for r in rows if r['ok']]
+    return {'runs': rows, 'run_duration_s': duration, 'graph_start_s': start,
+            'overhead_s_mean': sum(over) / len(over) if over else None,
+            'overhead_s_max': max(over) if over else None,
+            'all_ok': all(r['ok'] for r in rows)}
+
+
 def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=None,
               pingpong_n: int = 5000) -> dict:
     from .graph import ros_env
@@ -127,6 +152,7 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
             lock['ratio_to_ping_pong'] = lock['steps_per_s'] / results['ping_pong']['round_trips_per_s']
         results['realtime'] = [_graph_run('realtime', r, realtime_s, domain_id, work)
                                for r in (1000.0, 2000.0)]
+        results['persistent_graph'] = persistent_graph(domain_id, work)
     results['targets'] = {
         'lockstep_steps_per_s >= 2000': (lock.get('steps_per_s') or 0) >= 2000,
         'lockstep ratio >= 0.6': (lock.get('ratio_to_ping_pong') or 0) >= 0.6,
@@ -134,6 +160,8 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
             (results['realtime'][0].get('deadline_miss_fraction', 1.0) <= 0.005),
         'realtime 1 kHz p99 latency <= 1 ms':
             (results['realtime'][0].get('latency_us_p99', 1e9) <= 1000.0),
+        'persistent graph overhead per run <= 0.5 s':
+            (results['persistent_graph'].get('overhead_s_max') or 1e9) <= 0.5,
     }
     return results
 
@@ -152,6 +180,18 @@ def format_results(r: dict) -> str:
             f"{100 * rt.get('deadline_miss_fraction', float('nan')):.2f} %, latency p50 "
             f"{rt.get('latency_us_p50', float('nan')):.0f} us, p99 {rt.get('latency_us_p99', float('nan')):.0f} us, "
             f"max {rt.get('latency_us_max', float('nan')):.0f} us, watchdog trips {rt.get('watchdog_trips')}")
+    pg = r.get('persistent_graph')
+    if pg:
+        phases = {}
+        for row in pg['runs']:
+            for k, v in row['timing'].items():
+                phases.setdefault(k, []).append(v)
+        lines.append(
+            f"graph that stays up: start {pg['graph_start_s'] or float('nan'):.2f} s once, then "
+            f"{len(pg['runs'])} runs of {pg['run_duration_s']:g} s: overhead per run mean "
+            f"{pg['overhead_s_mean'] or float('nan'):.2f} s, max {pg['overhead_s_max'] or float('nan'):.2f} s ("
+            + ', '.join(f'{k} {sum(v) / len(v):.2f}' for k, v in phases.items()) + ')'
+            + ('' if pg['all_ok'] else ' - NOT ALL RUNS OK'))
     for name, ok in r['targets'].items():
         lines.append(f"target {name}: {'met' if ok else 'MISSED'}")
     return '\n'.join(lines)

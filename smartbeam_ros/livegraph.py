@@ -234,12 +234,6 @@ class LiveGraph:
         if dead:
             result.errors.append(f'the graph is down: {dead}; the run was not started')
             return
-        for node in NODES:
-            try:
-                client.wait_for(node, 5.0)
-            except ConfigError as exc:
-                result.errors.append(f'{exc}; the run was not started')
-                return
         mark = time.monotonic()
         timing = result.timing
 
@@ -249,10 +243,15 @@ class LiveGraph:
             timing[name] = now - mark
             mark = now
 
+        try:
+            client.wait_for_all(NODES, 5.0)
+        except ConfigError as exc:
+            result.errors.append(f'{exc}; the run was not started')
+            return
+        lap('alive')
         values = run_values(cfg, run_id, out_dir)
         try:
-            for node in (CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE):
-                client.set_atomically(node, values[node])
+            client.set_many_atomically(values)
             client.change_state(RECORDER_NODE, 'activate')
         except ConfigError as exc:
             result.errors.append(f'{exc}; the run was not started')

@@ -89,6 +89,48 @@ class GraphClient:
             self.executor.spin_once(timeout_sec=0.05)
         return future.result()
 
+    def _call_many(self, calls, timeout: float = _SERVICE_WAIT_S) -> list:
+        """Several (client, node, srv, request) calls at once: all sent, then all awaited (a
+        graph's nodes answer in parallel); the responses in order."""
+        deadline = time.monotonic() + timeout
+        for client, node, srv, _ in calls:
+            while not client.service_is_ready():
+                if time.monotonic() > deadline:
+                    raise ConfigError(f'node {node} not found (no /{node.lstrip("/")}/{srv} service '
+                                      f'within {timeout:g} s); allowed: a running node of this ROS domain')
+                self.executor.spin_once(timeout_sec=0.05)
+        futures = [client.call_async(request) for client, _, _, request in calls]
+        while not all(f.done() for f in futures):
+            if time.monotonic() > deadline:
+                late = [node for (_, node, srv, _), f in zip(calls, futures) if not f.done()]
+                raise ConfigError(f'node {late[0]} did not answer {calls[0][2]} within {timeout:g} s')
+            self.executor.spin_once(timeout_sec=0.05)
+        return [f.result() for f in futures]
+
+    def wait_for_all(self, nodes, timeout: float = 30.0) -> None:
+        """Until every node's parameter services answer (ConfigError naming the first that does
+        not), asked of all at once."""
+        self._call_many([(self._client(n, 'list_parameters'), n, 'list_parameters',
+                          self._request('list_parameters')) for n in nodes], timeout)
+
+    def set_many_atomically(self, values: dict[str, dict[str, Any]]) -> None:
+        """SetParametersAtomically on several nodes at once: each node all of its values or
+        none; ConfigError with the first refusal's reason."""
+        from rcl_interfaces.srv import SetParametersAtomically
+        from rclpy.parameter import Parameter
+        calls = []
+        for node, vals in values.items():
+            client = self._clients.get((node, 'atomic'))
+            if client is None:
+                client = self._clients[(node, 'atomic')] = self.node.create_client(
+                    SetParametersAtomically, f'/{node.lstrip("/")}/set_parameters_atomically')
+            msgs = [Parameter(name, value=value).to_parameter_msg() for name, value in vals.items()]
+            calls.append((client, node, 'set_parameters_atomically',
+                          SetParametersAtomically.Request(parameters=msgs)))
+        for (_, node, _, _), r in zip(calls, self._call_many(calls)):
+            if not r.result.successful:
+                raise ConfigError(r.result.reason or f'{node} refused the run\'s parameters')
+
     def wait_for(self, node: str, timeout: float = 30.0) -> None:
         """Until ``node``'s parameter services answer (ConfigError naming it after ``timeout``)."""
         self._call(node, 'list_parameters', self._request('list_parameters'), timeout)
