@@ -22,7 +22,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import re
 from dataclasses import dataclass, field
 from typing import Iterable
 
@@ -36,6 +35,7 @@ METRIC_COLUMNS = (
     ('steady_state_amplitude', 'steady amp.'), ('v_peak', 'v peak (V)'), ('v_rms', 'v RMS (V)'),
     ('amplifier_limit_fraction', 'amp. limited'),
 )
+SENSOR_COLUMNS = (('v_s_peak', 'v_s peak (V)'), ('v_s_rms', 'v_s RMS (V)'))
 INDEXED_MODES = ('simulation', 'lockstep')
 
 
@@ -64,8 +64,8 @@ class Run:
     sample_rate: float | None
     time_base: str
     t: np.ndarray = field(repr=False)
-    q: np.ndarray = field(repr=False)
-    v_a: np.ndarray = field(repr=False)           # voltage applied to the patches (the command
+    q: np.ndarray | None = field(repr=False)     # None: no modal state recorded (a replay's
+    v_a: np.ndarray = field(repr=False)           # recording: sensor and actuator metrics only)           # voltage applied to the patches (the command
     config: dict = field(default_factory=dict, repr=False)  # in recordings without it)
     complete: bool | None = None                  # None: nothing to check against (see problems)
     problems: list = field(default_factory=list)  # why it is not complete, one line each
@@ -75,6 +75,7 @@ class Run:
     # Timed parameter changes, in order: {'t': s, 'k': sample where it took effect,
     # 'node': owning node, 'name': parameter, 'value': new value}.
     events: list = field(default_factory=list, repr=False)
+    v_s: np.ndarray | None = field(default=None, repr=False)   # sensor voltages on the run's time base
 
     @property
     def samples(self) -> int:
@@ -90,7 +91,8 @@ class Run:
                 'damaged': self.damaged, 'complete': self.complete, 'problems': list(self.problems),
                 'mode': self.mode,
                 'sample_rate': self.sample_rate, 'samples': self.samples, 'time_base': self.time_base,
-                'realtime': jsonable(self.realtime), 'events': jsonable(self.events)}
+                'realtime': jsonable(self.realtime), 'events': jsonable(self.events),
+                'modal_state': self.q is not None}
 
 
 @dataclass
@@ -197,87 +199,117 @@ def settling_window_of(cfg: dict) -> float | None:
     return settling_window(model.frequencies_hz, min(model.n_modes, int(n_ctrl)))
 
 
+def _held(values_ns: np.ndarray, data: np.ndarray, at_ns: np.ndarray) -> np.ndarray:
+    """The last row of a stream received at or before each time in ``at_ns`` (zeros before the
+    first): the plant's zero-order hold of a command, and how a stream meets another's times."""
+    idx = np.searchsorted(values_ns, at_ns, side='right') - 1
+    return np.where((idx >= 0)[:, None], data[np.clip(idx, 0, None)], 0.0)
+
+
 def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: dict | None,
                        truncated: bool, problems: list[Problem], damaged: bool = False) -> Run:
-    """A Run from a recording: ``tagged`` {topic: bag.arrays.Tagged} with at least the modal
-    state and the actuator voltages, ``dims`` the modal state's data layout, ``cfg`` the stored
-    run configuration, ``status`` the plant's final status, ``truncated``/``damaged`` what the
-    bag reader says. Raises Unusable; appends warnings."""
+    """A Run from a recording: ``tagged`` {topic: bag.arrays.Tagged} with the actuator voltages
+    and the modal state or, in a recording of a replay (no modal state), the sensor voltages;
+    ``dims`` the modal state's data layout, ``cfg`` the stored run configuration, ``status``
+    the plant's final status, ``truncated``/``damaged`` what the bag reader says. Without the
+    modal state the run has sensor and actuator metrics only (``q`` None). Raises Unusable;
+    appends warnings."""
     from . import completeness
-    from .metrics import compute_metrics
+    from .metrics import compute_metrics, actuator_metrics, sensor_metrics
 
     def warn(message: str) -> None:
         problems.append(Problem(path, message, False))
 
-    ms, act = tagged[topics.MODAL_STATE], tagged[topics.ACTUATOR]
-    X = ms.data
-    n_modes = dims[1][1] if len(dims) == 2 else X.shape[1] // 2
-    if X.shape[1] != 2 * n_modes or n_modes < 1:
-        raise Unusable(f'{path}: {topics.MODAL_STATE} has {X.shape[1]} values per message, '
-                       f'expected q and qdot of {n_modes} modes')
+    ms, act, sensor = tagged.get(topics.MODAL_STATE), tagged[topics.ACTUATOR], tagged.get(topics.SENSOR)
+    # The stream that gives the run its samples: the plant's modal state, else its sensor voltages.
+    primary = ms if ms is not None else sensor
+    if ms is not None:
+        X = ms.data
+        n_modes = dims[1][1] if len(dims) == 2 else X.shape[1] // 2
+        if X.shape[1] != 2 * n_modes or n_modes < 1:
+            raise Unusable(f'{path}: {topics.MODAL_STATE} has {X.shape[1]} values per message, '
+                           f'expected q and qdot of {n_modes} modes')
+    else:
+        X = primary.data
+        n_modes = 0
+        warn(f'{path}: no {topics.MODAL_STATE} (a recording of a replay): sensor and actuator '
+             'metrics and figures only')
     mode, rate = cfg.get('mode'), _rate(cfg)
     applied = tagged.get(topics.APPLIED)
     v_command = None
-    if ms.tagged and rate:
+    if primary.tagged and rate:
         # Sample tags: every mode has the same time base, t_k of the tag.
-        n = int(ms.k.max()) + 1
-        states = _by_sample(ms, n, hold=False)
+        n = int(primary.k.max()) + 1
+        states = _by_sample(primary, n, hold=False)
         have = ~np.isnan(states[:, 0])
         n = int(np.flatnonzero(have)[-1]) + 1 if have.any() else 0
         if n == 0:
-            raise Unusable(f'{path}: {topics.MODAL_STATE} holds no sample of the run')
+            raise Unusable(f'{path}: {_name(primary, tagged)} holds no sample of the run')
         states = states[:n]
         if not have[:n].all():
-            warn(f'{path}: {int((~have[:n]).sum())} of {n} samples of {topics.MODAL_STATE} are '
+            warn(f'{path}: {int((~have[:n]).sum())} of {n} samples of {_name(primary, tagged)} are '
                  'missing; the analysis holds the sample before')
-            states = _by_sample(ms, n, hold=True)
+            states = _by_sample(primary, n, hold=True)
         t = _indexed_times(n, rate)
-        q = np.ascontiguousarray(states[:, :n_modes])
+        q = np.ascontiguousarray(states[:, :n_modes]) if ms is not None else None
         v_command = _by_sample(act, n, hold=True)
         v_app = _by_sample(applied, n, hold=True) if applied is not None and applied.tagged else None
         v_a = np.ascontiguousarray(v_app if v_app is not None else v_command)
         if v_command is not None:
             v_command = np.ascontiguousarray(v_command)
+        v_s = (states if ms is None else
+               _by_sample(sensor, n, hold=True) if sensor is not None and sensor.tagged else None)
         time_base = 'sample index k (sample tag) -> t_k'
     elif mode in INDEXED_MODES and rate and not damaged:
-        q_ns, VA = ms.log_ns, act.data
+        VA = act.data
         n = min(len(X), len(VA))
         if len(X) != len(VA) and not truncated:
-            warn(f'{path}: {len(X)} modal-state but {len(VA)} actuator messages in a {mode} '
-                 f'bag; using the first {n}')
+            warn(f'{path}: {len(X)} {_name(primary, tagged)} but {len(VA)} actuator messages in a '
+                 f'{mode} bag; using the first {n}')
         t = _indexed_times(n, rate)
         # Contiguous copies, as the simulation holds them, so reductions sum in the same order.
-        q, v_a = np.ascontiguousarray(X[:n, :n_modes]), np.ascontiguousarray(VA[:n])
+        q = np.ascontiguousarray(X[:n, :n_modes]) if ms is not None else None
+        v_a = np.ascontiguousarray(VA[:n])
+        v_s = (np.ascontiguousarray(X[:n]) if ms is None else
+               np.ascontiguousarray(sensor.data[:n]) if sensor is not None and len(sensor.data) >= n
+               else None)
         time_base = 'sample index k -> t_k'
     else:
         if mode in INDEXED_MODES and rate:   # messages lost mid-bag: message k is not sample k
             warn(f'{path}: damaged {mode} bag without sample tags; using log time')
         elif mode in INDEXED_MODES:
             warn(f'{path}: {mode} bag without a valid sample_rate; using log time')
-        q_ns, va_ns, VA = ms.log_ns, act.log_ns, act.data
+        q_ns = primary.log_ns
         t = (q_ns - q_ns[0]) * 1e-9
-        q = np.ascontiguousarray(X[:, :n_modes])
+        q = np.ascontiguousarray(X[:, :n_modes]) if ms is not None else None
         # The plant holds the last command it received: zero-order hold on its samples.
-        idx = np.searchsorted(va_ns, q_ns, side='right') - 1
-        v_a = np.where((idx >= 0)[:, None], VA[np.clip(idx, 0, None)], 0.0)
+        v_a = _held(act.log_ns, act.data, q_ns)
+        v_s = (np.ascontiguousarray(X) if ms is None else
+               _held(sensor.log_ns, sensor.data, q_ns) if sensor is not None and len(sensor.log_ns)
+               else None)
         time_base = 'log time'
 
-    dist = _disturbance(cfg, tagged.get(topics.DISTURBANCE), int(ms.log_ns[0]), path, warn)
+    dist = _disturbance(cfg, tagged.get(topics.DISTURBANCE), int(primary.log_ns[0]), path, warn)
     vlim = cfg.get('voltage_limit')
     vlim = float(vlim) if isinstance(vlim, (int, float)) and not isinstance(vlim, bool) else None
+    v_applied = v_a if v_command is not None and applied is not None else None
     try:
-        metrics = compute_metrics(t, q, v_command if v_command is not None else v_a, dist, vlim,
-                                  v_applied=v_a if v_command is not None and applied is not None
-                                  else None, settling_window=settling_window_of(cfg))
+        if q is not None:
+            metrics = compute_metrics(t, q, v_command if v_command is not None else v_a, dist, vlim,
+                                      v_applied=v_applied, settling_window=settling_window_of(cfg))
+        else:   # a replay's recording: what the sensors saw and the controller answered
+            metrics = {**sensor_metrics(v_s),
+                       **actuator_metrics(v_command if v_command is not None else v_a, vlim,
+                                          v_applied=v_applied)}
     except (ValueError, TypeError, KeyError) as exc:
         raise Unusable(f'{path}: metrics cannot be computed ({exc})') from None
-    if ms.tagged:
+    if primary.tagged:
         streams = {topic: a.k for topic, a in tagged.items()}
-        runs = set(ms.run)
+        runs = set(primary.run)
         complete, why = completeness.check(status, streams, mode, next(iter(runs)) if len(runs) == 1
                                            else None, truncated)
         if len(runs) > 1:
-            complete, why = False, why + [f'{topics.MODAL_STATE} mixes runs {sorted(runs)}']
+            complete, why = False, why + [f'{_name(primary, tagged)} mixes runs {sorted(runs)}']
     else:
         complete, why = None, ['recorded without sample tags (an older recording): completeness '
                                'cannot be checked']
@@ -286,7 +318,11 @@ def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: d
     return Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
                metrics=metrics, truncated=truncated, mode=mode, sample_rate=rate,
                time_base=time_base, t=t, q=q, v_a=v_a, config=cfg, complete=complete, problems=why,
-               status=status, v_command=v_command, damaged=damaged)
+               status=status, v_command=v_command, damaged=damaged, v_s=v_s)
+
+
+def _name(stream, tagged: dict) -> str:
+    return next((topic for topic, a in tagged.items() if a is stream), 'the stream')
 
 
 def one_line(exc: BaseException) -> str:
@@ -296,21 +332,20 @@ def one_line(exc: BaseException) -> str:
 
 
 def markdown_table(runs: Iterable[Run]) -> str:
-    """One row per run; per-mode and per-actuator metrics as comma-separated lists."""
-    head = (['bag', 'controller', 'disturbance'] + [label for _, label in METRIC_COLUMNS]
+    """One row per run; per-mode and per-actuator metrics as comma-separated lists (and the
+    sensor metrics when a recording has no modal state)."""
+    runs = list(runs)
+    columns = METRIC_COLUMNS + (SENSOR_COLUMNS if any(r.q is None for r in runs) else ())
+    head = (['bag', 'controller', 'disturbance'] + [label for _, label in columns]
             + ['truncated', 'damaged', 'complete'])
     return _table(head, ([os.path.basename(os.path.normpath(r.bag)), r.controller, r.disturbance]
-                         + [numbers(r.metrics.get(key), ', ', 3) for key, _ in METRIC_COLUMNS]
+                         + [numbers(r.metrics.get(key), ', ', 3) for key, _ in columns]
                          + ['yes' if r.truncated else 'no', 'yes' if r.damaged else 'no',
                             _complete_cell(r)] for r in runs))
 
 
 def _complete_cell(r: Run) -> str:
     return {True: 'yes', False: 'NO', None: 'unknown'}[r.complete]
-
-
-def _safe(name: str) -> str:
-    return re.sub(r'[^A-Za-z0-9_.-]+', '_', name).strip('_') or 'unknown'
 
 
 def _model_params(cfg: dict) -> dict | None:
@@ -324,15 +359,14 @@ def _model_params(cfg: dict) -> dict | None:
 
 
 def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
-                  final_dir: str | None = None) -> None:
+                  final_dir: str | None = None, points=None) -> None:
     """metrics.md, metrics.json and PNG figures into ``out_dir`` (created).
 
     ``final_dir``: where ``out_dir`` will be once its output is put in place
     (outputs.OutputDir builds a replacement under a staging directory); the
     paths in ``result.outputs``, metrics.json and the messages name it.
     """
-    from . import plots
-    from .metrics import DEFINITIONS
+    from .metrics import DEFINITIONS, SENSOR_DEFINITIONS
     from .outputs import relocate
 
     final = final_dir or out_dir
@@ -342,52 +376,33 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
 
     os.makedirs(out_dir, exist_ok=True)
     runs = result.runs
-    groups: dict[str, list[Run]] = {}
-    for r in runs:
-        groups.setdefault(r.disturbance, []).append(r)
-    for dist, members in groups.items():
-        series = [{'t': r.t, 'q': r.q, 'v_a': r.v_a, 'controller': r.controller, 'bag': r.bag,
-                   'truncated': r.truncated} for r in members]
-        unit = _q_unit(members[0].config)
-        result.outputs.append(shown(plots.modal_displacement_figure(
-            series, os.path.join(out_dir, f'modal_displacement_{_safe(dist)}.png'), dist, unit)))
-        result.outputs.append(shown(plots.actuator_voltage_figure(
-            series, os.path.join(out_dir, f'actuator_voltage_{_safe(dist)}.png'), dist)))
+    from .comparison import analysis_labels
+    from .figures import write_analysis_figures
+
+    def warn(message: str) -> None:
+        result.problems.append(Problem(final, message, False))
+
+    def fatal(message: str) -> None:
+        result.problems.append(Problem(final, message, True))
 
     with_plant = [r for r in runs if _model_params(r.config)]
     if runs and not with_plant:
-        result.problems.append(Problem(final, f'{final}: no plant parameters in any bag; '
-                                                'frequency response and mode shapes not drawn', False))
-    if with_plant:
-        from .model import BeamModel
-        from .params import ConfigError
-        first = with_plant[0]
-        params = _model_params(first.config)
-        if any(_model_params(r.config) != params for r in with_plant[1:]):
-            result.problems.append(Problem(final, f'{final}: the bags hold different plants; '
-                                                    f'model figures use the plant of {first.bag}', False))
-        try:
-            model = BeamModel(params, source=f'{first.bag} plant')
-        except ConfigError as exc:
-            model = None
-            result.problems.append(Problem(first.bag, f'{first.bag}: stored plant parameters are '
-                                                      f'invalid ({exc}); model figures not drawn', False))
-        x = None if model is None else (0.3 * model.length if frf_x is None else float(frf_x))
-        if model is not None and not 0.0 <= x <= model.length:
-            result.problems.append(Problem(final, f'frequency-response position x = {x:g} m is '
-                                                    f'invalid; allowed: 0 .. {model.length:g} m', True))
-        elif model is not None:
-            result.outputs.append(shown(plots.frequency_response_figure(
-                model, x, os.path.join(out_dir, 'frequency_response.png'))))
-            result.outputs.append(shown(plots.mode_shapes_figure(
-                model, os.path.join(out_dir, 'mode_shapes.png'))))
+        warn(f'{final}: no plant parameters in any bag; deflection, frequency responses and '
+             'mode shapes not drawn')
+    if with_plant and any(_model_params(r.config) != _model_params(with_plant[0].config)
+                          for r in with_plant[1:]):
+        warn(f'{final}: the bags hold different plants; model figures use the plant of '
+             f'{with_plant[0].bag}')
+    result.outputs += [shown(p) for p in write_analysis_figures(
+        runs, analysis_labels(runs), out_dir, frf_x, points, warn, fatal)]
 
     md_path = os.path.join(out_dir, 'metrics.md')
     with open(md_path, 'w', encoding='utf-8') as f:
         f.write('# Run metrics\n\n')
         f.write(markdown_table(runs))
         f.write('\nPer-mode values are listed mode 1 first; per-actuator values actuator 1 first.\n\n')
-        for key, text in DEFINITIONS.items():
+        defined = {**DEFINITIONS, **(SENSOR_DEFINITIONS if any(r.q is None for r in runs) else {})}
+        for key, text in defined.items():
             f.write(f'- `{key}`: {text}\n')
         if any(r.truncated for r in runs):
             f.write('\nTruncated bags (writer killed) are analysed up to their last complete chunk.\n')

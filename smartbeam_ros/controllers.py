@@ -363,39 +363,121 @@ class AACompensator:
 
 
 # --------------------------------------------------------------- stability
+class SampledLoop:
+    """The exact sampled closed loop of a linear law (PD, or PSMC in its linear region),
+    with the disturbance as its input:
+
+        s(k+1) = A s(k) + B h(k),   s = [x; z; d]  (d only with a velocity filter)
+
+    x = [q; qdot] of the plant (exact ZOH, Ad, Bd), z(k) = q_hat(k-1) the delayed estimate
+    (the backward difference needs it), d(k-1) the filtered velocity. q_hat = S x with
+    S = alpha_c^+ alpha_p [I 0]; u = -Kp q_hat + Kd d, d(k) = a d(k-1) + (1-a)(z - q_hat)/T
+    (a = 0 without filter: d is then the plain difference and not a state); v_a = mu_c^+ u;
+    h(k) enters through the plant's load column of Bd. Ideal amplifier and sensors (no
+    gain errors, noise or limits). ``mode_of_state[i]`` is the (0-based) mode state i
+    belongs to: plant mode for x, controller mode (the plant's mode of the same index) for
+    z and d.
+    """
+
+    def __init__(self, plant, ctrl_model, kp, kd, T: float, velocity_filter_hz: float = 0.0):
+        N, Nc = plant.n_modes, ctrl_model.n_modes
+        Ad, Bd = plant.discretize(T)
+        Bv, Bh = Bd[:, :plant.n_actuators], Bd[:, plant.n_actuators:]
+        S = np.linalg.pinv(ctrl_model.alpha) @ plant.alpha @ np.hstack([np.eye(N), np.zeros((N, N))])
+        G = np.linalg.pinv(ctrl_model.mu)
+        Kp = np.diag(np.broadcast_to(np.asarray(kp, dtype=float), (Nc,)))
+        Kd = np.diag(np.broadcast_to(np.asarray(kd, dtype=float), (Nc,)))
+        a = math.exp(-2.0 * math.pi * velocity_filter_hz * T) if velocity_filter_hz > 0 else 0.0
+        n = 2 * N
+        # d(k) = Dx x + Dz z + Dd d(k-1)
+        Dx, Dz, Dd = -(1 - a) / T * S, (1 - a) / T * np.eye(Nc), a * np.eye(Nc)
+        # u = -Kp S x + Kd d(k)
+        Ux, Uz, Ud = -Kp @ S + Kd @ Dx, Kd @ Dz, Kd @ Dd
+        BG = Bv @ G
+        top = np.hstack([Ad + BG @ Ux, BG @ Uz, BG @ Ud])
+        mid = np.hstack([S, np.zeros((Nc, Nc)), np.zeros((Nc, Nc))])
+        bot = np.hstack([Dx, Dz, Dd])
+        A = np.vstack([top, mid, bot])
+        B = np.vstack([Bh, np.zeros((2 * Nc, 1))])
+        modes = list(range(N)) * 2 + list(range(Nc)) * 2
+        if a == 0.0:  # the filter state is then irrelevant; drop it
+            A, B, modes = A[:n + Nc, :n + Nc], B[:n + Nc], modes[:n + Nc]
+        self.A, self.B = A, B
+        self.T = float(T)
+        self.n_plant_modes, self.n_ctrl_modes = N, Nc
+        self.mode_of_state = modes
+        self.kp, self.kd = np.diag(Kp).copy(), np.diag(Kd).copy()
+        self.velocity_filter_hz = float(velocity_filter_hz)
+
+    @property
+    def spectral_radius(self) -> float:
+        return float(np.max(np.abs(np.linalg.eigvals(self.A))))
+
+    def deflection_output(self, phi_x) -> np.ndarray:
+        """C (1, n) of the deflection w = phi(x)^T q, ``phi_x`` the plant's phi_i(x) (N,)."""
+        C = np.zeros((1, self.A.shape[0]))
+        C[0, :self.n_plant_modes] = np.asarray(phi_x, dtype=float).ravel()
+        return C
+
+    def frequency_response(self, C, f_hz) -> np.ndarray:
+        """H(e^{j 2 pi f T}) = C (zI - A)^-1 B from h to the output C s, (len(f),) complex."""
+        return discrete_frequency_response(self.A, self.B, C, self.T, f_hz)
+
+    def poles(self) -> list[dict]:
+        """The closed-loop poles, see :func:`pole_table`."""
+        return pole_table(self.A, self.T, self.mode_of_state)
+
+
+def discrete_frequency_response(A, B, C, T: float, f_hz) -> np.ndarray:
+    """C (zI - A)^-1 B at z = exp(j 2 pi f T) for a single-input single-output (A, B, C)."""
+    f = np.atleast_1d(np.asarray(f_hz, dtype=float))
+    z = np.exp(2j * np.pi * f * T)
+    n = A.shape[0]
+    M = z[:, None, None] * np.eye(n)[None] - A[None]
+    x = np.linalg.solve(M, np.broadcast_to(np.asarray(B, dtype=complex), (len(f), n, 1)))
+    return (np.asarray(C, dtype=complex) @ x)[:, 0, 0]
+
+
+def pole_table(A, T: float, mode_of_state) -> list[dict]:
+    """Every eigenvalue z of A with its equivalent continuous pole s = ln(z)/T, natural
+    frequency |s|/(2 pi) in Hz, damping ratio -Re(s)/|s| and the mode it belongs to (1-based):
+    the mode whose states carry most of its participation factors |l_ki r_ik| (left and
+    right eigenvectors, independent of the states' scaling). Sorted by mode, then frequency;
+    of a complex pair only the member with Im z >= 0 is listed (``pair`` True)."""
+    z, V = np.linalg.eig(A)
+    try:
+        W = np.linalg.inv(V)
+    except np.linalg.LinAlgError:
+        W = np.linalg.pinv(V)
+    part = np.abs(W * V.T)          # part[k, i]: pole k, state i
+    modes = np.asarray(mode_of_state)
+    n_modes = int(modes.max()) + 1
+    rows = []
+    for k, zk in enumerate(z):
+        if zk.imag < 0 and np.any(np.isclose(z, zk.conjugate(), rtol=0, atol=1e-12 * max(1, abs(zk)))):
+            continue   # the conjugate is listed
+        share = np.array([part[k, modes == m].sum() for m in range(n_modes)])
+        mag = abs(zk)
+        if mag == 0.0:
+            s, f, zeta = None, None, None     # deadbeat: no continuous equivalent
+        else:
+            s = complex(np.log(zk)) / T
+            f = abs(s) / (2 * np.pi)
+            zeta = -s.real / abs(s) if abs(s) > 0 else None
+        rows.append({'z': complex(zk), 'abs': float(mag), 's': s, 'f_hz': f, 'zeta': zeta,
+                     'mode': int(np.argmax(share)) + 1,
+                     'pair': bool(abs(zk.imag) > 1e-12 * max(1.0, mag))})
+    rows.sort(key=lambda r: (r['mode'], r['f_hz'] if r['f_hz'] is not None else -1.0))
+    return rows
+
+
 def pd_closed_loop_spectral_radius(plant, ctrl_model, kp, kd, T: float,
                                    velocity_filter_hz: float = 0.0) -> float:
-    """Spectral radius of the exact sampled closed loop of a PD law (no voltage limit).
-
-    State [x(k); z(k); d(k-1)] with x = [q; qdot] of the plant (exact ZOH, Ad, Bd),
-    z(k) = q_hat(k-1) the delayed estimate (the backward difference needs it) and
-    d the filtered velocity (only with a filter). q_hat = S x, S = alpha_c^+ alpha_p [I 0];
-    u = -Kp q_hat + Kd d, d = a d(k-1) + (1-a)(z - q_hat)/T (a = 0 without filter);
-    v_a = mu_c^+ u. PSMC in its linear region is this loop with Kp = Kchi.
+    """Spectral radius of the exact sampled closed loop of a PD law (:class:`SampledLoop`,
+    no voltage limit). PSMC in its linear region is this loop with Kp = Kchi.
     < 1: asymptotically stable.
     """
-    N = plant.n_modes
-    Ad, Bd = plant.discretize(T)
-    Bv = Bd[:, :plant.n_actuators]
-    S = np.linalg.pinv(ctrl_model.alpha) @ plant.alpha @ np.hstack([np.eye(N), np.zeros((N, N))])
-    G = np.linalg.pinv(ctrl_model.mu)
-    Kp = np.diag(np.broadcast_to(np.asarray(kp, dtype=float), (ctrl_model.n_modes,)))
-    Kd = np.diag(np.broadcast_to(np.asarray(kd, dtype=float), (ctrl_model.n_modes,)))
-    a = math.exp(-2.0 * math.pi * velocity_filter_hz * T) if velocity_filter_hz > 0 else 0.0
-    n = 2 * N
-    Nc = ctrl_model.n_modes
-    # d(k) = Dx x + Dz z + Dd d(k-1)
-    Dx, Dz, Dd = -(1 - a) / T * S, (1 - a) / T * np.eye(Nc), a * np.eye(Nc)
-    # u = -Kp S x + Kd d(k)
-    Ux, Uz, Ud = -Kp @ S + Kd @ Dx, Kd @ Dz, Kd @ Dd
-    BG = Bv @ G
-    top = np.hstack([Ad + BG @ Ux, BG @ Uz, BG @ Ud])
-    mid = np.hstack([S, np.zeros((Nc, Nc)), np.zeros((Nc, Nc))])
-    bot = np.hstack([Dx, Dz, Dd])
-    Acl = np.vstack([top, mid, bot])
-    if a == 0.0:  # the filter state is then irrelevant; drop it
-        Acl = Acl[:n + Nc, :n + Nc]
-    return float(np.max(np.abs(np.linalg.eigvals(Acl))))
+    return SampledLoop(plant, ctrl_model, kp, kd, T, velocity_filter_hz).spectral_radius
 
 
 def _linear_gains(p: Mapping[str, Any], n_modes: int):
@@ -407,6 +489,27 @@ def _linear_gains(p: Mapping[str, Any], n_modes: int):
     return names, per_mode(p[names[0]], n_modes, names[0]), per_mode(p[names[1]], n_modes, names[1])
 
 
+# How the linear region of each law is read into a SampledLoop (printed with its figures).
+LINEARISATION = {
+    'pd': 'PD: u = Kp e + Kd nabla e, exact (linear law)',
+    'psmc_aac': ('PSMC+AAC in its linear region |f*| <= U, where the PSMC closed form equals '
+                 'backward-Euler PD with Kp = Kchi, Kd exactly (any Lambda); the AAC term '
+                 '(time-varying) and every voltage limit are left out'),
+}
+
+
+def linear_loop(plant, ctrl_model, params: Mapping[str, Any] | None,
+                sample_period: float) -> SampledLoop | None:
+    """The sampled linear loop of the configured law (None for off): pd with its gains,
+    psmc_aac in the PSMC linear region (Kchi, Kd), where it equals PD (LINEARISATION)."""
+    p = resolve(CONTROLLER_PARAMS, params, strict=False)
+    gains = _linear_gains(p, ctrl_model.n_modes)
+    if gains is None:
+        return None
+    _, kp, kd = gains
+    return SampledLoop(plant, ctrl_model, kp, kd, sample_period, p['measurement.velocity_filter_hz'])
+
+
 def closed_loop_spectral_radius(plant, ctrl_model, params: Mapping[str, Any] | None,
                                 sample_period: float) -> float | None:
     """Spectral radius of the sampled linear loop for the configured law (None for off).
@@ -414,13 +517,8 @@ def closed_loop_spectral_radius(plant, ctrl_model, params: Mapping[str, Any] | N
     pd: its gains; psmc_aac: the PSMC linear region (Kchi, Kd), where it equals PD.
     The compensator and the voltage limit are not part of it.
     """
-    p = resolve(CONTROLLER_PARAMS, params, strict=False)
-    gains = _linear_gains(p, ctrl_model.n_modes)
-    if gains is None:
-        return None
-    _, kp, kd = gains
-    return pd_closed_loop_spectral_radius(plant, ctrl_model, kp, kd, sample_period,
-                                          p['measurement.velocity_filter_hz'])
+    loop = linear_loop(plant, ctrl_model, params, sample_period)
+    return None if loop is None else loop.spectral_radius
 
 
 def check_stability(plant, ctrl_model, params: Mapping[str, Any] | None, sample_period: float,

@@ -35,6 +35,9 @@ Definitions (per mode i unless stated):
 - voltage_limit_fraction (per actuator): fraction of samples with
   |v_a| >= the controller's own limit (1 - 1e-9), i.e. at its clip; 0.0 when
   that limit is off.
+- v_s_peak, v_s_rms (per sensor): max_k |v_s(t_k)| and sqrt(mean_k v_s(t_k)^2);
+  only for recordings without the modal state (a replay's), whose metrics are
+  these and the actuator ones (:func:`sensor_metrics`, :func:`actuator_metrics`).
 """
 from __future__ import annotations
 
@@ -62,6 +65,11 @@ DEFINITIONS = {
     'amplifier_limit_fraction': 'fraction of samples the amplifier applied less than commanded',
     'voltage_limit_fraction': 'fraction of samples with |v_a| at the controller\'s own limit '
                               '(0 without limit)',
+}
+# The metrics of a recording without the modal state (a replay's): these and the actuator ones.
+SENSOR_DEFINITIONS = {
+    'v_s_peak': 'max |v_s| per sensor (recordings without the modal state, e.g. of a replay)',
+    'v_s_rms': 'RMS of v_s per sensor (recordings without the modal state)',
 }
 
 
@@ -139,10 +147,6 @@ def compute_metrics(t, q, v_a, disturbance: Mapping[str, Any], voltage_limit: fl
         raise ValueError('no samples')
     persistent = disturbance.get('period') is not None and disturbance.get('end_time') is None
     end_time = None if persistent else disturbance.get('end_time', 0.0)
-    if voltage_limit is None:
-        vfrac = [0.0] * v_a.shape[1]
-    else:
-        vfrac = _floats(np.mean(np.abs(v_a) >= voltage_limit * (1.0 - 1e-9), axis=0))
     return {
         'q_peak': _floats(np.abs(q).max(axis=0)),
         'q_rms': _floats(np.sqrt(np.mean(q ** 2, axis=0))),
@@ -150,10 +154,41 @@ def compute_metrics(t, q, v_a, disturbance: Mapping[str, Any], voltage_limit: fl
         'steady_state_amplitude': (steady_state_amplitudes(t, q, disturbance.get('period'),
                                                            disturbance.get('start', 0.0) or 0.0)
                                    if persistent else [None] * q.shape[1]),
+        **_actuator(v_a, v, voltage_limit, v_applied is not None),
+    }
+
+
+def _actuator(v_a: np.ndarray, v: np.ndarray, voltage_limit: float | None, applied: bool) -> dict:
+    if voltage_limit is None:
+        vfrac = [0.0] * v_a.shape[1]
+    else:
+        vfrac = _floats(np.mean(np.abs(v_a) >= voltage_limit * (1.0 - 1e-9), axis=0))
+    return {
         'v_peak': _floats(np.abs(v).max(axis=0)),
         'v_rms': _floats(np.sqrt(np.mean(v ** 2, axis=0))),
         'v_command_peak': _floats(np.abs(v_a).max(axis=0)),
-        'amplifier_limit_fraction': ([None] * v_a.shape[1] if v_applied is None
+        'amplifier_limit_fraction': ([None] * v_a.shape[1] if not applied
                                      else _floats(np.mean(v != v_a, axis=0))),
         'voltage_limit_fraction': vfrac,
     }
+
+
+def actuator_metrics(v_a, voltage_limit: float | None, v_applied=None) -> dict:
+    """The per-actuator metrics of compute_metrics alone (v_peak ... voltage_limit_fraction),
+    for a recording without the modal state (a replay's)."""
+    v_a = np.asarray(v_a, dtype=float)
+    v_a = v_a.reshape(len(v_a), -1)
+    if len(v_a) == 0:
+        raise ValueError('no samples')
+    v = v_a if v_applied is None else np.asarray(v_applied, dtype=float).reshape(v_a.shape)
+    return _actuator(v_a, v, voltage_limit, v_applied is not None)
+
+
+def sensor_metrics(v_s) -> dict:
+    """Per sensor: v_s_peak = max_k |v_s(t_k)|, v_s_rms = sqrt(mean_k v_s(t_k)^2) (V)."""
+    v_s = np.asarray(v_s, dtype=float)
+    v_s = v_s.reshape(len(v_s), -1)
+    if len(v_s) == 0:
+        raise ValueError('no samples')
+    return {'v_s_peak': _floats(np.abs(v_s).max(axis=0)),
+            'v_s_rms': _floats(np.sqrt(np.mean(v_s ** 2, axis=0)))}

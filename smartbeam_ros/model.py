@@ -309,6 +309,15 @@ class BeamModel:
                                 + 1j * w[:, None] * self.c[None, :])
         return modal @ self.mu
 
+    def frf_load_deflection(self, x: float, omega) -> np.ndarray:
+        """W/H(x, j w) = sum_i phi_i(x) b_f,i / (k_i - w^2 m_i + j w c_i): deflection at x per
+        unit disturbance h, open loop (m/N for the point load), shape (len(w),)."""
+        w = np.atleast_1d(np.asarray(omega, dtype=float))
+        phi = self.mode_shape(x)[:, 0]
+        modal = (phi * self.load_vector)[None, :] / (self.k[None, :] - self.m[None, :] * w[:, None] ** 2
+                                                     + 1j * w[:, None] * self.c[None, :])
+        return modal.sum(axis=1)
+
     def summary(self) -> dict:
         """Everything `smartbeam model` prints, JSON-ready."""
         return {

@@ -163,9 +163,14 @@ def load_run(path: str, problems: list[Problem]):
     if not any(reader.message_counts.values()):
         cut = '; truncated before the first chunk' if reader.truncated else ''
         raise Unusable(f'{path}: empty bag (no messages{cut})')
-    for topic in (topics.MODAL_STATE, topics.ACTUATOR):
+    # The run's samples come from the modal state, or in a recording of a replay (which has
+    # no plant) from the sensor voltages; either way with the controller's answers.
+    base = topics.MODAL_STATE if topics.MODAL_STATE in reader.topics else topics.SENSOR
+    for topic in (base, topics.ACTUATOR):
         if topic not in reader.topics:
-            raise Unusable(f'{path}: no {topic} topic, so not a smartbeam run (topics: {have})')
+            need = (f'{topics.MODAL_STATE} or {topics.SENSOR} topic' if topic == base
+                    else f'{topic} topic')
+            raise Unusable(f'{path}: no {need}, so not a smartbeam run (topics: {have})')
         if not reader.message_counts.get(topic):
             raise Unusable(f'{path}: no messages on {topic}')
     cfg = reader.metadata
@@ -175,7 +180,8 @@ def load_run(path: str, problems: list[Problem]):
     wanted = [t for t in topics.PER_SAMPLE_TOPICS if reader.topics.get(t) == topics.FLOAT_ARRAY]
     seen = len(reader.warnings)
     tagged = reader.tagged(wanted)  # one pass over the file
-    dims, status = reader.dims(topics.MODAL_STATE), plant_status(reader)
+    dims = reader.dims(topics.MODAL_STATE) if base == topics.MODAL_STATE else []
+    status = plant_status(reader)
     # a damaged chunk behind an intact index is found while reading
     problems += [Problem(path, w, False) for w in reader.warnings[seen:]]
     return run_from_recording(path, cfg, tagged, dims, status, reader.truncated, problems,

@@ -57,10 +57,12 @@ def fake_result(controller: str, disturbance: str, K: int = 1200, rate: float = 
 def run_config(controller: str, disturbance: str, voltage_limit=None) -> dict:
     plant = {name: spec.default for name, spec in MODEL_PARAMS.items()}
     plant['duration'] = 1.2  # a node setting, not a model parameter
+    ctrl = {name: spec.default for name, spec in MODEL_PARAMS.items()}
+    ctrl.update({'controller_type': controller, 'sample_rate': RATE})
     return {'package': 'smartbeam_ros', 'source': 'simulate', 'controller': controller,
             'disturbance': disturbance, 'disturbance_info': DESCRIBE[disturbance],
             'mode': 'simulation', 'sample_rate': RATE, 'duration': 1.2,
-            'voltage_limit': voltage_limit, 'plant': plant}
+            'voltage_limit': voltage_limit, 'plant': plant, 'controller_params': ctrl}
 
 
 @pytest.fixture(scope='module')
@@ -152,8 +154,10 @@ def test_analysis_reproduces_metrics_and_writes_figures(study, tmp_path):
         assert run.metrics == want
     names = sorted(os.listdir(out))
     assert names == sorted(['metrics.md', 'metrics.json', 'frequency_response.png', 'mode_shapes.png',
-                            'modal_displacement_impulse.png', 'modal_displacement_sine.png',
-                            'actuator_voltage_impulse.png', 'actuator_voltage_sine.png'])
+                            'closed_loop_response.png']
+                           + [f'{fig}_{d}.png' for d in ('impulse', 'sine')
+                              for fig in ('modal_displacement', 'actuator_voltage', 'deflection',
+                                          'sensor_voltage', 'psd')])
     for name in names:
         if name.endswith('.png'):
             assert (out / name).read_bytes()[:8] == b'\x89PNG\r\n\x1a\n'
