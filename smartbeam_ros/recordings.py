@@ -188,15 +188,59 @@ def load_run(path: str, problems: list[Problem]):
                               damaged=reader.damaged)
 
 
-def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
-                 frf_x: float | None = None, final_dir: str | None = None) -> Analysis:
-    """Analyse every bag; with ``out_dir`` write metrics.md, metrics.json and the figures.
+def is_bag(path: str) -> bool:
+    """A bag directory (metadata.yaml or an .mcap file in it) or an .mcap file."""
+    import os
+    if os.path.isfile(path):
+        return True
+    try:
+        names = os.listdir(path)
+    except OSError:
+        return False
+    return 'metadata.yaml' in names or any(n.endswith('.mcap') for n in names)
 
-    ``frf_x`` is the position (m) of the frequency response, default 0.3 L.
+
+def find_bags(paths: Iterable[str]) -> tuple[list[str], list[Problem]]:
+    """Every bag named by ``paths``: a bag itself, or every bag below a directory that is
+    not one (a study's output, any folder of runs), in name order, without descending into
+    bags or hidden directories (a replacement being staged). A directory that holds no bag
+    is a fatal problem; a path that does not exist stays, for the reader to name."""
+    import os
+    found, problems = [], []
+    for path in paths:
+        path = str(path)
+        if not os.path.isdir(path) or is_bag(path):
+            found.append(path)
+            continue
+        inside = []
+        for root, dirs, _files in os.walk(path):
+            dirs[:] = sorted(d for d in dirs if not d.startswith('.'))
+            for d in list(dirs):
+                sub = os.path.join(root, d)
+                if is_bag(sub):
+                    inside.append(sub)
+                    dirs.remove(d)   # a bag's own directory holds nothing more to find
+        if inside:
+            found += inside
+        else:
+            problems.append(Problem(path, f'{path}: not a bag and holds no bag (no metadata.yaml '
+                                          'or .mcap file in it or below it)', True))
+    return list(dict.fromkeys(found)), problems
+
+
+def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
+                 frf_x: float | None = None, final_dir: str | None = None,
+                 points=None) -> Analysis:
+    """Analyse every bag (a directory that is not a bag: every bag below it, ``find_bags``);
+    with ``out_dir`` write metrics.md, metrics.json and the figures.
+
+    ``frf_x`` is the position (m) of the frequency responses, default 0.3 L; ``points`` the
+    positions (m) of the deflection plots and spectra, default the patch centres and mid-span.
     ``final_dir``: where ``out_dir`` will be put (analysis.write_outputs).
     Never raises for bad bags: they become Problems (see Analysis.fatal).
     """
     result = Analysis()
+    paths, result.problems = find_bags(paths)
     for path in paths:
         path = str(path)
         try:
@@ -209,7 +253,7 @@ def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
     if out_dir is not None:
         final = final_dir or out_dir
         try:
-            write_outputs(result, out_dir, frf_x, final_dir)
+            write_outputs(result, out_dir, frf_x, final_dir, points)
         except OSError as exc:
             result.write_error = f'{final}: cannot write the analysis ({exc.strerror or exc})'
             result.problems.append(Problem(final, result.write_error, True))

@@ -12,12 +12,17 @@ def register(subparsers):
     p = subparsers.add_parser(
         'analyze', help='metrics, table and figures from recorded bags',
         description='Read bags (from `smartbeam simulate --out`, `smartbeam run` or any '
-                    'rosbag2 MCAP recording of the beam topics), compute the run metrics with '
-                    'the same code as `smartbeam simulate`, print a table (or --json), and with '
-                    '--out write metrics.md, metrics.json and PNG figures (modal displacements '
-                    'and actuator voltages per disturbance, frequency response, mode shapes). '
-                    'Exit status 2 when any bag is unusable; the others are still analysed.')
-    p.add_argument('bags', nargs='+', metavar='BAG', help='bag directory or .mcap file')
+                    'rosbag2 MCAP recording of the beam topics; a directory that is not a bag '
+                    'stands for every bag below it, e.g. a study\'s output), compute the run '
+                    'metrics with the same code as `smartbeam simulate`, print a table (or '
+                    '--json), and with --out write metrics.md, metrics.json and PNG figures per '
+                    'disturbance (modal displacements, deflection in um at points, actuator and '
+                    'sensor voltages, PSDs) and of the plant (open-loop and closed-loop frequency '
+                    'responses, mode shapes). A recording of a replay (no /beam/modal_state) gets '
+                    'sensor and actuator metrics only. Exit status 2 when any bag is unusable; '
+                    'the others are still analysed.')
+    p.add_argument('bags', nargs='+', metavar='BAG',
+                   help='bag directory, .mcap file, or a directory of bags')
     p.add_argument('--json', action='store_true',
                    help='print {"runs": [{"bag", "controller", "disturbance", "metrics", ...}]}')
     p.add_argument('--out', metavar='DIR',
@@ -26,7 +31,10 @@ def register(subparsers):
                    help='replace an existing --out directory written by smartbeam analyze (nothing '
                         'else); it is replaced only when the analysis is complete')
     p.add_argument('--frf-x', type=float, default=None, metavar='X',
-                   help='position along the beam of the frequency response, m (default 0.3 L)')
+                   help='position along the beam of the frequency responses, m (default 0.3 L)')
+    p.add_argument('--points', type=float, nargs='+', default=None, metavar='X',
+                   help='positions along the beam of the deflection plots and spectra, m '
+                        '(default: the patch centres and mid-span)')
     p.set_defaults(handler=run)
     return p
 
@@ -42,7 +50,8 @@ def run(args) -> int:
     if args.out:
         # The analysis replaces an old one (or is put in place) only when it is complete.
         with OutputDir(args.out, 'analysis', args.overwrite) as out:
-            result = analyze_bags(args.bags, out_dir=out.work, frf_x=args.frf_x, final_dir=out.path)
+            result = analyze_bags(args.bags, out_dir=out.work, frf_x=args.frf_x, final_dir=out.path,
+                                  points=args.points)
             if result.exit_code == 0:
                 out.commit()
             else:
@@ -50,7 +59,7 @@ def run(args) -> int:
                 # Name the files where they are, not where they would have gone.
                 result.outputs = [relocate(p, out.path, out.work) for p in result.outputs]
     else:
-        result = analyze_bags(args.bags, frf_x=args.frf_x)
+        result = analyze_bags(args.bags, frf_x=args.frf_x, points=args.points)
     for problem in result.problems:
         print(f'{PROG}: {problem.line()}', file=sys.stderr)
     if out is not None:

@@ -1,6 +1,7 @@
 """`smartbeam model`: print the modal beam model a parameter set describes.
 
     smartbeam model [--params-file F ...] [-p name:=value ...] [--node plant_node] [--json]
+    smartbeam model --controller pd|psmc_aac [--rate HZ] [--params-file F ...] [-p name:=value ...]
 
 The parameter files are ROS 2 files, the same ones the nodes read
 (``/**: {ros__parameters: {beam: {...}, piezo: {...}, load: {...}}}``); each
@@ -17,6 +18,16 @@ simulate`` and ``run`` validate their values), and a key no table knows is an
 error, as it is for ``smartbeam run``. A ``-p`` override must name a model
 parameter. Any error is one line on stderr naming the parameter, its value
 and what is allowed, exit code 2.
+
+Tuning help (``--controller``): the run's configuration is resolved as
+``smartbeam run`` resolves it (every node's view of the files, ``-p`` applying
+to every node that has the name, controller and rate from the options), and
+the sampled closed loop of the law's linear part on the plant's model with
+the controller's own model copy is printed: every pole z, its continuous
+equivalent s = ln(z)/T as natural frequency (Hz) and damping ratio, the mode
+it belongs to (participation factors), and the spectral radius. It is the
+loop ``controllers.linear_loop`` builds, the one the start-up check and the
+controller node's run-time stability guard use, so they agree.
 """
 from __future__ import annotations
 
@@ -32,6 +43,7 @@ from ..params import ConfigError, load_param_file, parse_override
 
 MODEL_NAMESPACES = tuple(sorted({name.split('.', 1)[0] for name in MODEL_PARAMS}))
 DEFAULT_NODE = 'plant_node'
+TUNED = ('pd', 'psmc_aac')
 
 
 def register(subparsers):
@@ -47,6 +59,13 @@ def register(subparsers):
                    dest='overrides', help='override one model parameter (value parsed as YAML)')
     p.add_argument('--node', default=DEFAULT_NODE,
                    help=f'node section to read besides /** (default {DEFAULT_NODE})')
+    p.add_argument('--controller', choices=TUNED, default=None,
+                   help='also print the sampled closed loop of this law (its linear part): poles '
+                        'with frequency and damping ratio per mode, spectral radius; -p then takes '
+                        'any node parameter (gains, sample_rate, ...)')
+    p.add_argument('--rate', type=float, default=None, metavar='HZ',
+                   help='sample rate of the loop for --controller (default: sample_rate from the '
+                        'files, else 1000)')
     p.add_argument('--json', action='store_true', help='print one JSON object instead of tables')
     p.set_defaults(handler=run, func=run)
     return p
@@ -185,14 +204,95 @@ def format_text(model: BeamModel) -> str:
     return '\n'.join(lines)
 
 
+# ------------------------------------------------------------------ tuning help
+def closed_loop(args):
+    """(plant model, SampledLoop, summary dict) of the run ``--controller`` describes."""
+    from ..controllers import LINEARISATION, linear_loop
+    from ..runconfig import build_run_config
+    if args.rate is not None and not (np.isfinite(args.rate) and args.rate > 0):
+        raise ConfigError(f'--rate {args.rate!r} is invalid; allowed: > 0 Hz')
+    if args.node != DEFAULT_NODE:
+        raise ConfigError(f'--node {args.node} is invalid with --controller; allowed: {DEFAULT_NODE} '
+                          '(the loop uses the plant\'s and the controller\'s own views)')
+    overrides = dict(parse_override(o) for o in args.overrides)
+    cfg = build_run_config(controller=args.controller, sample_rate=args.rate,
+                           param_files=args.params_files, overrides=overrides)
+    with np.errstate(all='ignore'):
+        plant = cfg.build_plant()
+        _check_finite(plant)
+        ctrl = cfg.build_controller()
+    T = 1.0 / cfg.sample_rate
+    loop = linear_loop(plant, ctrl.model, cfg.controller_params, T)
+    rho = loop.spectral_radius
+    names = ('pd.kp', 'pd.kd') if args.controller == 'pd' else ('psmc.kchi', 'psmc.kd')
+    poles = [{'z_re': r['z'].real, 'z_im': r['z'].imag, 'abs': r['abs'], 'pair': r['pair'],
+              'f_hz': r['f_hz'], 'zeta': r['zeta'], 'mode': r['mode']} for r in loop.poles()]
+    summary = {'controller': args.controller, 'sample_rate': cfg.sample_rate, 'sample_period': T,
+               'gains': {names[0]: loop.kp.tolist(), names[1]: loop.kd.tolist()},
+               'velocity_filter_hz': loop.velocity_filter_hz,
+               'controller_modes': ctrl.model.n_modes, 'linearisation': LINEARISATION[args.controller],
+               'spectral_radius': rho, 'stable': bool(rho < 1.0), 'poles': poles}
+    return plant, loop, summary
+
+
+def _pole_z(p: dict) -> str:
+    if p['pair']:
+        return f'{p["z_re"]:.6g} ± {abs(p["z_im"]):.6g}j'
+    return f'{p["z_re"]:.6g}'
+
+
+def format_closed_loop(model: BeamModel, summary: dict) -> str:
+    c = summary
+    gains = ', '.join(f'{k} = {", ".join(f"{v:g}" for v in vals)}' for k, vals in c['gains'].items())
+    filt = (f'velocity filter {c["velocity_filter_hz"]:g} Hz' if c['velocity_filter_hz']
+            else 'plain backward difference')
+    verdict = 'stable' if c['stable'] else 'UNSTABLE (>= 1): smartbeam run refuses it without --allow-unstable'
+    lines = [
+        f'sampled closed loop: {c["controller"]} at {c["sample_rate"]:g} Hz (T = {number6(c["sample_period"])} s), '
+        f'{gains}, {filt}',
+        f'  {c["linearisation"]}',
+        f'  plant: {model.n_modes} modes; controller model: {c["controller_modes"]} modes '
+        '(q_hat = alpha^+ v_s, v_a = mu^+ u); the loop of the stability check',
+        f'  spectral radius {c["spectral_radius"]:.6g}: {verdict}',
+        '',
+        f'{"mode":>4} {"open-loop f [Hz]":>16} {"zeta":>9}   {"pole z":>24} {"|z|":>9} '
+        f'{"f [Hz]":>10} {"zeta":>9}',
+    ]
+    for i in range(model.n_modes):
+        rows = [p for p in c['poles'] if p['mode'] == i + 1]
+        head = f'{i + 1:>4d} {model.frequencies_hz[i]:16.6g} {model.damping_ratios[i]:9.4g}'
+        if not rows:
+            lines.append(head + '   (no pole of its own)')
+        for j, p in enumerate(rows):
+            f = '-' if p['f_hz'] is None else f'{p["f_hz"]:.6g}'
+            z = '-' if p['zeta'] is None else f'{p["zeta"]:.4g}'
+            lines.append((head if j == 0 else ' ' * len(head))
+                         + f'   {_pole_z(p):>24} {p["abs"]:9.6g} {f:>10} {z:>9}')
+    lines += ['  z: pole of the sampled loop; f = |s| / (2 pi), zeta = -Re(s) / |s| with s = ln(z) / T',
+              '  (a real z < 0 sits at the Nyquist frequency); each pole is listed under the mode '
+              'its participation factors point to']
+    return '\n'.join(lines)
+
+
 def run(args) -> int:
     try:
-        model = build_model(args.params_files, args.overrides, args.node)
+        if args.controller:
+            model, _, loop_summary = closed_loop(args)
+        else:
+            model, loop_summary = build_model(args.params_files, args.overrides, args.node), None
     except ConfigError as exc:
         msg = ' '.join(str(exc).splitlines())
         print(f'smartbeam model: error: {msg}', file=sys.stderr)
         return 2
-    text = dump_json(model_json(model)) if args.json else format_text(model)
+    if args.json:
+        doc = model_json(model)
+        if loop_summary is not None:
+            doc['closed_loop'] = loop_summary
+        text = dump_json(doc)
+    else:
+        text = format_text(model)
+        if loop_summary is not None:
+            text += '\n\n' + format_closed_loop(model, loop_summary)
     try:
         print(text)
         sys.stdout.flush()
