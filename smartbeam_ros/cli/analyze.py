@@ -42,9 +42,16 @@ def register(subparsers):
 def run(args) -> int:
     """Handler: 0 when every bag was usable, 2 otherwise, 1 when the outputs could not be
     written; problems go to stderr, one line each."""
+    import math
     from ..analysis import markdown_table
     from ..outputs import OutputDir, relocate
+    from ..params import ConfigError
     from ..recordings import analyze_bags
+
+    for x in args.points or ():
+        if not (math.isfinite(x) and x >= 0.0):
+            raise ConfigError(f'--points {x!r} is invalid; allowed: positions along the beam, '
+                              '>= 0 m (at most its length)')
 
     out = None
     if args.out:

@@ -147,6 +147,11 @@ _FIGURE_CAPTIONS = (
      {'impulse': '4', 'sine': '6'}),
     (re.compile(r'^actuator_voltage_(.+)\.png$'), 'Actuator voltages v_a(t), {d} (paper Fig. {fig})',
      {'impulse': '5', 'sine': '7'}),
+    (re.compile(r'^deflection_(.+)\.png$'), 'Deflection w(x, t) in um at the patch centres and '
+     'mid-span, next to the modal coordinates, {d}', {}),
+    (re.compile(r'^sensor_voltage_(.+)\.png$'), 'Sensor voltages v_s(t), {d}', {}),
+    (re.compile(r'^psd_(.+)\.png$'), 'Power spectral densities (Welch) of deflection and actuator '
+     'voltage, {d}', {}),
 )
 
 
@@ -160,6 +165,9 @@ def _caption(fname: str, rows) -> str:
             return text.format(d=d, fig=fig).replace(' (paper Fig. -)', '')
     if fname == 'frequency_response.png':
         return 'Deflection frequency response |G(x, jw)| at x = 0.3 L (paper Eq. 37, Section 3.1)'
+    if fname == 'closed_loop_response.png':
+        return ('Disturbance to deflection at x = 0.3 L, magnitude and phase: open loop (model) '
+                'and the sampled closed loop per controller (PSMC+AAC in its linear region)')
     if fname == 'mode_shapes.png':
         return 'Mode shapes and patch positions (paper Section 3.1)'
     return fname
