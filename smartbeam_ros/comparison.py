@@ -176,7 +176,7 @@ def _num(v, digits: int = 4) -> str:
 
 
 def _pct(v) -> str:
-    return '-' if v is None else f'{v:+.2f} %'
+    return '-' if v is None else f'{v:+.3g} %'
 
 
 def markdown(runs, rows: Sequence[dict], diffs: Sequence[dict]) -> str:

@@ -223,27 +223,30 @@ def write_comparison_figures(runs, labels: Sequence[str], out_dir: str,
         series.append(s)
     unit = _q_unit(runs[0].config)
     out = []
-    title = 'Comparison'
+    dists = sorted({r.disturbance for r in runs})
+    title = 'Comparison, disturbance' + ('s: ' if len(dists) > 1 else ': ') + ', '.join(dists)
     with_q = [s for s in series if s['q'] is not None]
     if with_q:
         with_w = all(s['w'] is not None for s in with_q) and model is not None
         if with_w:
             out.append(plots.deflection_figure(with_q, pts, model.length,
                                                os.path.join(out_dir, 'compare_deflection.png'),
-                                               title, unit))
+                                               '', unit, title=f'{title}: deflection and modal '
+                                               'coordinates', sort=False))
         else:
             out.append(plots.modal_displacement_figure(
-                with_q, os.path.join(out_dir, 'compare_modal_displacement.png'), title, unit))
+                with_q, os.path.join(out_dir, 'compare_modal_displacement.png'), '', unit,
+                title=f'{title}: modal displacements', sort=False))
     kw = {'sort': False}
     out.append(plots.panels_figure(series, [{'key': 'v_a', 'ylabel': 'v_a{i} (V)', 'title': 'actuator {i}'}],
                                    os.path.join(out_dir, 'compare_actuator_voltage.png'),
-                                   'Comparison: control input voltages', **kw))
+                                   f'{title}: control input voltages', **kw))
     if all(s['v_s'] is not None for s in series):
         out.append(plots.panels_figure(series, [{'key': 'v_s', 'ylabel': 'v_s{i} (V)', 'title': 'sensor {i}'}],
                                        os.path.join(out_dir, 'compare_sensor_voltage.png'),
-                                       'Comparison: sensor voltages', **kw))
+                                       f'{title}: sensor voltages', **kw))
     out.append(plots.psd_figure([_psd_series(s, r.sample_rate) for s, r in zip(series, runs)], pts or [],
-                                os.path.join(out_dir, 'compare_psd.png'), title, sort=False))
+                                os.path.join(out_dir, 'compare_psd.png'), ', '.join(dists), sort=False))
     for err in models.errors.values():
         warn(err + '; its deflection is not drawn')
     return out

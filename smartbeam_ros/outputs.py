@@ -36,7 +36,7 @@ from .params import ConfigError
 MARKER = '.smartbeam-output'
 LEGACY_MARKERS = {'.smartbeam-study': 'study'}   # written by earlier versions
 MARKER_NAMES = (MARKER, *LEGACY_MARKERS)
-KINDS = ('bag', 'study', 'analysis', 'sweep')
+KINDS = ('bag', 'study', 'analysis', 'sweep', 'comparison')
 STAGING_PREFIX = '.smartbeam-staging-'
 
 

@@ -207,10 +207,11 @@ def time_series_figure(series: Sequence[dict], key: str, path: str, title: str,
                          path, title)
 
 
-def modal_displacement_figure(series, path: str, disturbance: str, q_unit: str) -> str:
-    return time_series_figure(series, 'q', path,
-                              f'Modal displacement response, disturbance: {disturbance}',
-                              'q_{i} (' + q_unit + ')', 'mode')
+def modal_displacement_figure(series, path: str, disturbance: str, q_unit: str,
+                              title: str | None = None, sort: bool = True) -> str:
+    return panels_figure(series, [{'key': 'q', 'ylabel': 'q_{i} (' + q_unit + ')', 'title': 'mode {i}'}],
+                         path, title or f'Modal displacement response, disturbance: {disturbance}',
+                         sort=sort)
 
 
 def actuator_voltage_figure(series, path: str, disturbance: str) -> str:
@@ -226,14 +227,15 @@ def sensor_voltage_figure(series, path: str, disturbance: str) -> str:
 
 
 def deflection_figure(series, points: Sequence[float], length: float, path: str,
-                      disturbance: str, q_unit: str) -> str:
+                      disturbance: str, q_unit: str, title: str | None = None,
+                      sort: bool = True) -> str:
     """Modal coordinates q_i(t) (left) next to the deflection w(x_j, t) in um (right);
     series carry ``w`` (K, len(points)) in m."""
     titles = [f'w at x = {x:.4g} m ({x / length:.3g} L)' for x in points]
     return panels_figure(series, [
         {'key': 'q', 'ylabel': 'q_{i} (' + q_unit + ')', 'title': 'mode {i}'},
         {'key': 'w', 'ylabel': 'w (µm)', 'title': titles, 'scale': 1e6},
-    ], path, f'Deflection and modal coordinates, disturbance: {disturbance}')
+    ], path, title or f'Deflection and modal coordinates, disturbance: {disturbance}', sort=sort)
 
 
 def psd_figure(series: Sequence[dict], points: Sequence[float], path: str, disturbance: str,

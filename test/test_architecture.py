@@ -18,7 +18,7 @@ PKG = 'smartbeam_ros'
 
 # The numerical core: plain numpy/scipy, no ROS (the issue and docs/architecture.md name them).
 CORE = {'params', 'model', 'controllers', 'disturbance', 'metrics', 'simulation', 'topics',
-        'analysis', 'plots'}
+        'analysis', 'plots', 'signals', 'figures', 'comparison'}
 # ROS-free support the core and everything above may use.
 ROS_FREE_SUPPORT = {'formatting', 'outputs', 'node_params', 'runconfig', 'locations', 'docs_params',
                     'steps', 'completeness', 'axes'}
@@ -132,6 +132,13 @@ def test_the_conformance_check_meets_the_nodes_only_from_outside():
     assert not bad, bad
     allowed = CORE | ROS_FREE_SUPPORT | {'msgs', 'qos'}
     assert {top(m) for m in project_parts(GRAPH['conformance'])} <= allowed
+
+
+def test_bag_info_reads_bags_and_runs_only():
+    # `smartbeam info`: the bag package and recordings, nothing that runs or serves a graph.
+    banned = {'nodes', 'experiment', 'graph', 'study', 'bench', 'cli', 'rosclient', 'conformance'}
+    bad = sorted(m for m in project_parts(GRAPH['baginfo']) if top(m) in banned)
+    assert not bad, bad
 
 
 def test_only_the_application_layer_orchestrates_runs():

@@ -1,5 +1,5 @@
-"""The `smartbeam` command: model, simulate, analyze, run, bench, study, replay, reindex,
-estop, conformance.
+"""The `smartbeam` command: model, simulate, analyze, info, compare, run, bench, study, replay,
+reindex, estop, conformance, param.
 
 Each subcommand lives in its own module of this package with
 ``register(subparsers)``; this file only dispatches and turns expected failures
@@ -19,8 +19,8 @@ from ..outputs import OutputError, os_error_line
 from ..params import ConfigError
 
 # One module per command, each with register(subparsers), in help order.
-SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay',
-                      'reindex', 'estop', 'conformance', 'param')
+SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'info', 'compare', 'run', 'bench', 'study',
+                      'replay', 'reindex', 'estop', 'conformance', 'param')
 
 
 class OneLineParser(argparse.ArgumentParser):
