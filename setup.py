@@ -29,6 +29,7 @@ setup(
             'disturbance_node = smartbeam_ros.nodes.disturbance_node:main',
             'recorder_node = smartbeam_ros.nodes.recorder_node:main',
             'replay_node = smartbeam_ros.nodes.replay_node:main',
+            'live_node = smartbeam_ros.nodes.live_node:main',
         ],
     },
 )

@@ -26,7 +26,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
-from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE,
+from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, LIVE_NODE, PLANT_NODE, RECORDER_NODE,
                           TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL)
 from .params import ConfigError
 from .runconfig import RunConfig
@@ -62,6 +62,7 @@ class ExperimentResult:
     run_id: str = ''
     complete: bool | None = None       # the recording holds everything the plant says it must
     problems: list[str] = field(default_factory=list)     # why it is not complete
+    live_url: str | None = None        # the live view's address (run with live_node)
 
     @property
     def controller(self) -> str:
@@ -88,6 +89,8 @@ class ExperimentResult:
             out['realtime'] = self.realtime
         if self.logs:
             out['logs'] = self.logs
+        if self.live_url:
+            out['live'] = self.live_url
         return out
 
 
@@ -195,6 +198,44 @@ def node_parameters(cfg: RunConfig, out_dir: str, run_id: str, allow_unstable: b
     }
 
 
+def live_parameters(cfg: RunConfig, options: dict | None = None) -> dict:
+    """live_node's parameters for a run: the plant's beam model (its modal state is in those
+    shapes), the deflection at the plant's patch centres and mid-span, the server options."""
+    from .model import MODEL_PARAMS
+    from .signals import default_points
+    values = {k: v for k, v in cfg.plant.items() if k in MODEL_PARAMS}
+    values['deflection.points'] = default_points(cfg.build_plant())
+    values.update(options or {})
+    return values
+
+
+_LIVE_START_S = 30.0   # the live view's server up, on a loaded machine
+
+
+def _start_live(graph, args, on_live) -> tuple:
+    """live_node started and serving ((proc, url)), before any other node; a live view that
+    cannot serve (a busy port) is the user's input: ConfigError with its one-line reason."""
+    found = {}
+    ready = __import__('threading').Event()
+
+    def on_line(line: str):
+        if line.startswith('live ws://') and 'url' not in found:
+            found['url'] = line.split(' ', 1)[1].strip()
+            ready.set()
+    proc = graph.start('live_node', args, LIVE_NODE, on_line=on_line)
+    deadline = time.monotonic() + _LIVE_START_S
+    while not ready.wait(0.05):
+        if proc.popen.poll() is not None or time.monotonic() > deadline:
+            graph.stop([proc])
+            why = proc.tail(1) or f'exit {proc.popen.returncode}'
+            if proc.popen.returncode == 2 and ': error: ' in why:
+                raise ConfigError(why.split(': error: ', 1)[1])
+            raise ConfigError(f'the live view did not start within {_LIVE_START_S:g} s ({why})')
+    if on_live is not None:
+        on_live(found['url'])
+    return proc, found['url']
+
+
 def _stop_in_order(graph) -> None:
     """Plant first (it announces the end), then controller and disturbance, the recorder last
     (it closes the bag with what it has)."""
@@ -207,8 +248,14 @@ def _stop_in_order(graph) -> None:
 def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
               timeout: float | None = None, progress: Progress | None = None,
               extra_params: dict | None = None, keep_logs: str | None = None,
-              realtime_priority: int = 20, allow_unstable: bool = False) -> ExperimentResult:
+              realtime_priority: int = 20, allow_unstable: bool = False,
+              live: dict | None = None, on_live: Callable[[str], None] | None = None
+              ) -> ExperimentResult:
     """Run one experiment through the ROS graph and record it in ``out_dir`` (not analysed).
+
+    ``live``: also start live_node with these options (host, port, max_rate_hz; the plant's
+    beam model is added), before the run, and call ``on_live(url)`` once it serves. It
+    watches only: a live view that ends during the run is a warning, not a failed run.
 
     Raises ConfigError for set-up problems; node failures are reported in the
     result (``ok`` False, ``errors`` one line per failing node). The run ends,
@@ -227,6 +274,8 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     extra = node_parameters(cfg, out_dir, run_id, allow_unstable, realtime_priority)
     for node, values in (extra_params or {}).items():
         extra.setdefault(node, {}).update(values)
+    if live is not None:
+        extra[LIVE_NODE] = live_parameters(cfg, live)
     cfg.write_node_params(params_file, extra)
     log_dir = keep_logs or work
     if keep_logs:
@@ -246,7 +295,14 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     interrupted = False
     finished = set()   # procs still running when a completed run was wound down
     ended_at = None
+    live_proc = None
     try:
+        if live is not None:
+            try:
+                live_proc, result.live_url = _start_live(graph, args, on_live)
+            except ConfigError:
+                shutil.rmtree(work, ignore_errors=True)
+                raise
         recorder = graph.start('recorder_node', args, RECORDER_NODE)
         graph.start('controller_node', args, CONTROLLER_NODE)
         graph.start('disturbance_node', args, DISTURBANCE_NODE)
@@ -262,8 +318,8 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
                 result.errors.append(f'plant_node did not exit within {_EXIT_GRACE_S:g} s of the '
                                      'end of its run')
                 break
-            dead = [p for p in graph.procs if p is not plant and p.popen.poll() is not None
-                    and not (ended and p is recorder)]
+            dead = [p for p in graph.procs if p is not plant and p is not live_proc
+                    and p.popen.poll() is not None and not (ended and p is recorder)]
             if dead:
                 result.errors.append(', '.join(sorted(p.name for p in dead)) + ' ended before the plant '
                                      'finished its run')
@@ -312,6 +368,10 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
             result.warnings.append(f'{p.name} finished its work but its middleware teardown hung; '
                                    f'its {TEARDOWN_LIMIT_S:g} s watchdog ended it')
             continue
+        if p is live_proc:
+            result.warnings.append(f'the live view ({LIVE_NODE}) exited with {code}: {p.tail(2)}; '
+                                   'the run itself is not affected')
+            continue
         if p.name in finished:
             # The plant completed and the recorder closed a complete bag before
             # this node was asked to stop: a failure to shut down cleanly does
@@ -334,11 +394,12 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
 
 def run_through_graph(cfg: RunConfig, out: str, domain_id: int | None = None,
                       progress: Progress | None = None, keep_logs: str | None = None,
-                      allow_unstable: bool = False) -> ExperimentResult:
+                      allow_unstable: bool = False, live: dict | None = None,
+                      on_live: Callable[[str], None] | None = None) -> ExperimentResult:
     """:func:`run_graph`, then the bag analysed with the code ``smartbeam analyze`` uses;
     a recording that is not complete makes the run fail, with the reasons."""
     result = run_graph(cfg, out, domain_id=domain_id, progress=progress, keep_logs=keep_logs,
-                       allow_unstable=allow_unstable)
+                       allow_unstable=allow_unstable, live=live, on_live=on_live)
     analyse(result, out)
     return result
 

@@ -23,7 +23,8 @@ CONTROLLER_NODE = 'controller_node'
 DISTURBANCE_NODE = 'disturbance_node'
 RECORDER_NODE = 'recorder_node'
 REPLAY_NODE = 'replay_node'
-NODE_ORDER = (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE, RECORDER_NODE, REPLAY_NODE)
+LIVE_NODE = 'live_node'
+NODE_ORDER = (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE, RECORDER_NODE, REPLAY_NODE, LIVE_NODE)
 
 # How a node that finished its work ends a hung middleware teardown (see
 # nodes.common.teardown_watchdog); the launcher reads the signal as "done".
@@ -156,6 +157,29 @@ REPLAY_PARAMS = spec_table([
 ])
 
 
+# The live view (live_node): a Foxglove WebSocket server, read-only, rate-bounded.
+LIVE_DEFAULT_PORT = 8765
+LIVE_PARAMS = spec_table([
+    ParamSpec('host', '127.0.0.1', 'string',
+              'Address the WebSocket server binds to (127.0.0.1: this machine only; 0.0.0.0 or a '
+              "network address serves the live data to the network, at the user's request)"),
+    ParamSpec('port', LIVE_DEFAULT_PORT, 'int',
+              'TCP port of the WebSocket server (0: any free port, printed at start)', low=0, high=65535),
+    ParamSpec('max_rate_hz', 50.0, 'double',
+              'Most messages forwarded per topic in any second (the newest sample is kept, the rest '
+              'dropped by a best-effort keep-last-1 reader)', 'Hz', low=0.0, low_open=True, high=1000.0),
+    ParamSpec('topics', list(RECORDED_TOPICS), 'string_array',
+              'Topics to serve (any of the recorded topics)', min_len=1),
+    ParamSpec('message_backlog', 256, 'int',
+              'Messages buffered per client; the oldest is dropped when a client is slow',
+              low=16, high=100000),
+    ParamSpec('deflection.points', [0.09, 0.15, 0.21], 'double_array',
+              'Positions x of the derived channel /beam/deflection, w(x) = sum_i phi_i(x) q_i in um '
+              '(default: the paper beam\'s patch centres and mid-span; smartbeam run --live sets the '
+              'plant\'s own)', 'm', low=0.0, min_len=1),
+])
+
+
 def _read_only(table: dict[str, ParamSpec], adjustable=frozenset()) -> dict[str, ParamSpec]:
     """The table with every parameter outside ``adjustable`` marked read-only."""
     return {name: spec if name in adjustable else dataclasses.replace(spec, read_only=True)
@@ -186,6 +210,8 @@ def _tables() -> dict[str, dict[str, ParamSpec]]:
                                    'peers.controller': PEER_CONTROLLER,
                                    'peers.disturbance': PEER_DISTURBANCE}),
         REPLAY_NODE: _read_only(REPLAY_PARAMS),
+        # The beam model (the plant's, for the deflection channel) and the server: fixed at start.
+        LIVE_NODE: _read_only({**MODEL_PARAMS, **LIVE_PARAMS}),
     }
 
 
@@ -200,7 +226,7 @@ def run_nodes() -> dict[str, dict[str, ParamSpec]]:
 
 
 def all_nodes() -> dict[str, dict[str, ParamSpec]]:
-    """Every node's table, replay_node included, in NODE_ORDER."""
+    """Every node's table, replay_node and live_node included, in NODE_ORDER."""
     return {n: node_table(n) for n in NODE_ORDER}
 
 

@@ -138,6 +138,10 @@ class RunConfig:
             # declared default is the same empty list.
             merged = {k: v for k, v in merged.items() if not (isinstance(v, list) and not v)}
             doc[node] = {'ros__parameters': unflatten(merged)}
+        for node, values in (extra or {}).items():   # nodes beside the run's (live_node)
+            if node not in self.views:
+                doc[node] = {'ros__parameters': unflatten(
+                    {k: v for k, v in values.items() if not (isinstance(v, list) and not v)})}
         return doc
 
     def write_node_params(self, path: str, extra: dict[str, dict[str, Any]] | None = None) -> str:

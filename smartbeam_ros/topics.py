@@ -31,6 +31,9 @@ PLANT_STATUS = '/beam/plant_status'
 RECORDER_STATUS = '/beam/recorder_status'
 EMERGENCY_STOP = '/beam/emergency_stop'
 
+# Served by live_node only (derived from the modal state there), never published on ROS.
+LIVE_DEFLECTION = '/beam/deflection'
+
 FLOAT_ARRAY = 'std_msgs/msg/Float64MultiArray'
 STRING = 'std_msgs/msg/String'
 CLOCK_TYPE = 'rosgraph_msgs/msg/Clock'
@@ -105,6 +108,12 @@ def layout(topic: str, n_modes: int = 0, n_sensors: int = 0, n_actuators: int = 
         rows = len(DIAGNOSTIC_ROWS)
         return [(','.join(DIAGNOSTIC_ROWS), rows, rows * n_modes), ('mode', n_modes, n_modes)]
     raise KeyError(topic)
+
+
+def deflection_layout(points) -> list:
+    """Dims of live_node's /beam/deflection: one value per point, in um, the points in the label."""
+    n = len(points)
+    return [('w_um x_m=' + ','.join(f'{x:g}' for x in points), n, n)]
 
 
 

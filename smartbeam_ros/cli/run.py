@@ -5,6 +5,7 @@ import os
 import sys
 
 from ..formatting import dump_json, progress_printer
+from ..node_params import LIVE_DEFAULT_PORT
 from .common import add_run_arguments, check_stable, config_from_args, print_metrics
 
 
@@ -24,8 +25,41 @@ def register(subparsers):
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--keep-logs', metavar='DIR', default=None,
                    help='keep the node logs in DIR (default: removed after a good run)')
+    live = p.add_argument_group('live view', 'watch the run in the Foxglove app (live_node: Foxglove '
+                                'WebSocket protocol, read-only, rate-bounded; layout '
+                                'config/foxglove_layout.json)')
+    live.add_argument('--live', action='store_true',
+                      help='also serve the graph\'s topics live on ws://HOST:PORT')
+    live.add_argument('--live-host', default='127.0.0.1', metavar='HOST',
+                      help='address to serve on (default 127.0.0.1: this machine only)')
+    live.add_argument('--live-port', type=int, default=None, metavar='PORT',
+                      help=f'TCP port (default {LIVE_DEFAULT_PORT}; 0: any free port, printed)')
+    live.add_argument('--live-rate', type=float, default=None, metavar='HZ',
+                      help='most messages per topic and second (default 50)')
     p.set_defaults(handler=run)
     return p
+
+
+def live_options(args) -> dict | None:
+    """live_node's options from --live-*, checked as the node checks them (one-line errors)."""
+    from ..node_params import LIVE_NODE, node_table
+    given = {'--live-host': args.live_host != '127.0.0.1', '--live-port': args.live_port is not None,
+             '--live-rate': args.live_rate is not None}
+    if not args.live:
+        extra = [name for name, set_ in given.items() if set_]
+        if extra:
+            from ..params import ConfigError
+            raise ConfigError(f'{extra[0]} is invalid without --live; allowed: --live {extra[0]} ...')
+        return None
+    table = node_table(LIVE_NODE)
+    options = {'host': args.live_host,
+               'port': LIVE_DEFAULT_PORT if args.live_port is None else args.live_port}
+    if args.live_rate is not None:
+        options['max_rate_hz'] = args.live_rate
+    option_of = {'host': '--live-host', 'port': '--live-port', 'max_rate_hz': '--live-rate'}
+    for name, value in options.items():
+        options[name] = table[name].validate(value, option_of[name])
+    return options
 
 
 def run(args) -> int:
@@ -33,12 +67,20 @@ def run(args) -> int:
     from ..outputs import OutputDir
     cfg = config_from_args(args)
     check_stable(cfg, args.allow_unstable, 'run')
+    live = live_options(args)
     show = None if args.json else progress_printer(f'{cfg.controller}/{cfg.disturbance}', sys.stderr)
+
+    def on_live(url: str) -> None:
+        # stderr: stdout carries the metrics (or the JSON)
+        from urllib.parse import quote
+        print(f'smartbeam run: live view on {url} (Foxglove: open a "Foxglove WebSocket" connection '
+              f'to it, or https://app.foxglove.dev/?ds=foxglove-websocket&ds.url={quote(url, safe="")}; '
+              'layout: config/foxglove_layout.json)', file=sys.stderr, flush=True)
     # Refused before any node starts; the recorder creates the bag in out.work,
     # which is put in place only when the run is complete.
     with OutputDir(args.out, 'bag', args.overwrite, create=False) as out:
         result = run_through_graph(cfg, out.work, args.domain_id, show, args.keep_logs,
-                                   allow_unstable=args.allow_unstable)
+                                   allow_unstable=args.allow_unstable, live=live, on_live=on_live)
         if result.ok:
             out.commit()
         else:
