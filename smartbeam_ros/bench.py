@@ -6,7 +6,13 @@
 2. lockstep throughput of the full graph with recording (steps/s over the
    stepping loop, start-up excluded), and its ratio to the ping-pong rate;
 3. real-time mode at 1 kHz and 2 kHz: deadline-miss fraction and
-   p50/p99/max sensor-to-actuator latency, from the plant's own counters.
+   p50/p99/max sensor-to-actuator latency, from the plant's own counters;
+4. the live view's cost: the 1 kHz real-time run again with live_node and a
+   Foxglove WebSocket client subscribed to every channel (the client runs in
+   this process, as the app would on this machine), right after the run
+   without it; the rise in deadline misses in percentage points. More pairs
+   (``live_pairs``) alternate without/with, since runs on a shared machine
+   differ by more than the effect.
 
 Ratios, not absolute numbers, are what compares across these shared machines.
 """
@@ -93,17 +99,100 @@ def ping_pong(n: int = 5000, env=None) -> dict:
             echo.wait()
 
 
-def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str) -> dict:
+class LiveClient:
+    """A Foxglove WebSocket client (websockets), subscribed to every channel the live view
+    advertises, counting the frames it receives; runs in a thread of this process."""
+
+    SUBPROTOCOL = 'foxglove.sdk.v1'
+
+    def __init__(self):
+        import threading
+        self.subscribed = threading.Event()
+        self.stop = threading.Event()
+        self.frames: dict[str, int] = {}
+        self.error: str | None = None
+        self.closed_by_server = False
+        self.first = self.last = None   # monotonic times of the first and last frame
+        self.thread = None
+
+    def start(self, url: str, timeout: float = 30.0) -> bool:
+        """Connect and subscribe (True), or give up after ``timeout`` (False, ``error`` says why)."""
+        import threading
+        self.thread = threading.Thread(target=self._run, args=(url,), daemon=True)
+        self.thread.start()
+        if not self.subscribed.wait(timeout) and self.error is None:
+            self.error = f'not subscribed within {timeout:g} s'
+        return self.subscribed.is_set()
+
+    def _run(self, url: str) -> None:
+        import json
+        from websockets.exceptions import ConnectionClosed
+        from websockets.sync.client import connect
+        try:
+            with connect(url, subprotocols=[self.SUBPROTOCOL], open_timeout=30, max_size=None) as ws:
+                channels, names, deadline = {}, {}, time.monotonic() + 30
+                while time.monotonic() < deadline and not self.stop.is_set():
+                    msg = json.loads(ws.recv(timeout=30))
+                    if msg.get('op') == 'advertise':
+                        channels.update({c['id']: c['topic'] for c in msg['channels']})
+                    elif channels:
+                        break
+                    if len(channels) >= 9:   # every recorded topic and the deflection
+                        break
+                subs = {i + 1: cid for i, cid in enumerate(channels)}
+                names = {sid: channels[cid] for sid, cid in subs.items()}
+                ws.send(json.dumps({'op': 'subscribe', 'subscriptions': [
+                    {'id': sid, 'channelId': cid} for sid, cid in subs.items()]}))
+                self.frames = {t: 0 for t in names.values()}
+                self.subscribed.set()
+                while not self.stop.is_set():
+                    try:
+                        msg = ws.recv(timeout=0.5)
+                    except TimeoutError:
+                        continue
+                    if isinstance(msg, bytes) and len(msg) >= 5 and msg[0] == 1:
+                        topic = names.get(int.from_bytes(msg[1:5], 'little'))
+                        if topic is not None:
+                            self.frames[topic] += 1
+                            self.last = time.monotonic()
+                            self.first = self.first or self.last
+        except ConnectionClosed:
+            self.closed_by_server = True   # the run ended: live_node stopped and closed us
+        except Exception as exc:  # noqa: BLE001 - reported in the bench's JSON
+            if not self.stop.is_set() and self.error is None:
+                self.error = f'{exc.__class__.__name__}: {exc}'
+
+    def close(self) -> dict:
+        self.stop.set()
+        if self.thread is not None:
+            self.thread.join(5)
+        total = sum(self.frames.values())
+        span = (self.last - self.first) if self.first is not None else 0.0
+        # frames per second while data flowed (first to last frame), every channel together
+        return {'subscribed': self.subscribed.is_set(), 'channels': len(self.frames),
+                'frames': total, 'frames_per_s': (total - 1) / span if span > 0 else None,
+                'frames_by_channel': dict(self.frames), 'closed_by_server': self.closed_by_server,
+                'error': self.error}
+
+
+def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str,
+               live: bool = False, tag: str = '') -> dict:
     from .experiment import run_graph
     from .runconfig import build_run_config
     cfg = build_run_config(controller='pd', disturbance='sine', sample_rate=rate, duration=duration,
                            mode=mode)
-    out = os.path.join(work, f'{mode}_{int(rate)}')
-    result = run_graph(cfg, out, domain_id=domain_id)
+    out = os.path.join(work, f'{mode}_{int(rate)}{tag}')
+    client = LiveClient() if live else None
+    result = run_graph(cfg, out, domain_id=domain_id,
+                       live={'port': 0} if live else None,
+                       on_live=(lambda url: client.start(url)) if live else None)
     stats = result.plant_stats or {}
     row = {'mode': mode, 'rate_hz': rate, 'duration_s': duration, 'ok': result.ok,
            'errors': result.errors, 'steps': stats.get('steps'),
            'loop_wall_s': stats.get('loop_wall_s')}
+    if client is not None:
+        row['live_client'] = client.close()
+        row['live_url'] = result.live_url
     if stats.get('steps') and stats.get('loop_wall_s'):
         row['steps_per_s'] = stats['steps'] / stats['loop_wall_s']
     if stats.get('realtime'):
@@ -111,8 +200,35 @@ def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str) ->
     return row
 
 
+def _live_row(row: dict) -> dict:
+    keys = ('ok', 'steps', 'deadline_misses', 'deadline_miss_fraction', 'latency_us_p50',
+            'latency_us_p99', 'latency_us_max')
+    out = {k: row.get(k) for k in keys}
+    if 'live_client' in row:
+        out['client'] = row['live_client']
+    return out
+
+
+def live_view_effect(pairs: list[tuple[dict, dict]]) -> dict:
+    """Without/with rows of the 1 kHz real-time run -> the live view's JSON section."""
+    def pp(without, with_):
+        a, b = without.get('deadline_miss_fraction'), with_.get('deadline_miss_fraction')
+        return None if a is None or b is None else 100.0 * (b - a)
+    rises = [pp(a, b) for a, b in pairs]
+    valid = [r for r in rises if r is not None]
+    clients = [b.get('live_client') or {} for _, b in pairs]
+    return {
+        'without': _live_row(pairs[0][0]), 'with_client': _live_row(pairs[0][1]),
+        'miss_increase_pp': rises[0],
+        'pairs': [{'without': _live_row(a), 'with_client': _live_row(b), 'miss_increase_pp': r}
+                  for (a, b), r in zip(pairs, rises)],
+        'mean_miss_increase_pp': sum(valid) / len(valid) if valid else None,
+        'client_subscribed': all(c.get('subscribed') for c in clients),
+    }
+
+
 def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=None,
-              pingpong_n: int = 5000) -> dict:
+              pingpong_n: int = 5000, live_pairs: int = 1) -> dict:
     from .graph import ros_env
     env = ros_env(domain_id)
     os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE',) if k in env})
@@ -125,8 +241,16 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
         results['lockstep'] = lock
         if lock.get('steps_per_s'):
             lock['ratio_to_ping_pong'] = lock['steps_per_s'] / results['ping_pong']['round_trips_per_s']
-        results['realtime'] = [_graph_run('realtime', r, realtime_s, domain_id, work)
-                               for r in (1000.0, 2000.0)]
+        rt1 = _graph_run('realtime', 1000.0, realtime_s, domain_id, work)
+        # The live view's cost: the same run with live_node and a subscribed client, right after.
+        pairs = [(rt1, _graph_run('realtime', 1000.0, realtime_s, domain_id, work, live=True,
+                                  tag='_live'))]
+        for i in range(1, max(1, live_pairs)):
+            pairs.append((_graph_run('realtime', 1000.0, realtime_s, domain_id, work, tag=f'_{i}'),
+                          _graph_run('realtime', 1000.0, realtime_s, domain_id, work, live=True,
+                                     tag=f'_live{i}')))
+        results['realtime'] = [rt1, _graph_run('realtime', 2000.0, realtime_s, domain_id, work)]
+        results['live_view'] = live_view_effect(pairs)
     results['targets'] = {
         'lockstep_steps_per_s >= 2000': (lock.get('steps_per_s') or 0) >= 2000,
         'lockstep ratio >= 0.6': (lock.get('ratio_to_ping_pong') or 0) >= 0.6,
@@ -134,6 +258,10 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
             (results['realtime'][0].get('deadline_miss_fraction', 1.0) <= 0.005),
         'realtime 1 kHz p99 latency <= 1 ms':
             (results['realtime'][0].get('latency_us_p99', 1e9) <= 1000.0),
+        'live view: 1 kHz deadline misses rise <= 0.3 percentage points with a client':
+            (results['live_view']['client_subscribed']
+             and results['live_view']['miss_increase_pp'] is not None
+             and results['live_view']['miss_increase_pp'] <= 0.3),
     }
     return results
 
@@ -152,6 +280,21 @@ def format_results(r: dict) -> str:
             f"{100 * rt.get('deadline_miss_fraction', float('nan')):.2f} %, latency p50 "
             f"{rt.get('latency_us_p50', float('nan')):.0f} us, p99 {rt.get('latency_us_p99', float('nan')):.0f} us, "
             f"max {rt.get('latency_us_max', float('nan')):.0f} us, watchdog trips {rt.get('watchdog_trips')}")
+    lv = r.get('live_view')
+    if lv:
+        w, c = lv['without'], lv['with_client']
+        client = c.get('client') or {}
+        fps = client.get('frames_per_s')
+        lines.append(
+            f"live view, realtime 1 kHz: deadline misses {100 * (w.get('deadline_miss_fraction') or float('nan')):.2f} % "
+            f"without, {100 * (c.get('deadline_miss_fraction') or float('nan')):.2f} % with a client "
+            f"({client.get('channels')} channels, {fps if fps is None else round(fps)} frames/s"
+            + (f", client error: {client['error']}" if client.get('error') else '') + '): '
+            + ('-' if lv['miss_increase_pp'] is None else f"{lv['miss_increase_pp']:+.2f} percentage points"))
+        if len(lv['pairs']) > 1:
+            lines.append('  pairs: ' + ', '.join('-' if p['miss_increase_pp'] is None
+                                                 else f"{p['miss_increase_pp']:+.2f}" for p in lv['pairs'])
+                         + f" pp; mean {lv['mean_miss_increase_pp']:+.2f} pp")
     for name, ok in r['targets'].items():
         lines.append(f"target {name}: {'met' if ok else 'MISSED'}")
     return '\n'.join(lines)

@@ -455,3 +455,25 @@ def test_run_live_options_bad_input(tmp_path, args, words):
     assert p.returncode == 2 and len(p.stderr.strip().splitlines()) == 1, p.stderr
     for w in words:
         assert w in p.stderr
+
+
+def test_the_bench_client_counts_what_the_live_view_sends(procs):
+    """smartbeam bench's LiveClient (the live view's cost is measured with it) subscribes to
+    every channel and counts frames at the bounded rate."""
+    from smartbeam_ros.bench import LiveClient, live_view_effect
+    start_publisher(procs, 1000.0)
+    live, port = start_live(procs, 'max_rate_hz:=20.0')
+    client = LiveClient()
+    assert client.start(f'ws://127.0.0.1:{port}'), client.error
+    time.sleep(4.0)
+    live.stop(signal.SIGINT)
+    stats = client.close()
+    assert stats['subscribed'] and stats['channels'] == len(SERVED) and stats['error'] is None
+    assert stats['closed_by_server'] is True
+    flowing = [t for t in live_publisher.DATA_TOPICS] + [topics.MODAL_STATE, topics.LIVE_DEFLECTION]
+    for t in flowing:
+        assert 40 <= stats['frames_by_channel'][t] <= 4.5 * 21, (t, stats)
+    assert stats['frames_per_s'] <= len(flowing) * 21
+    effect = live_view_effect([({'deadline_miss_fraction': 0.02}, {'deadline_miss_fraction': 0.0215,
+                                                                    'live_client': stats})])
+    assert effect['miss_increase_pp'] == pytest.approx(0.15) and effect['client_subscribed']

@@ -9,11 +9,15 @@ def register(subparsers):
         'bench', help='measure graph throughput and real-time latency',
         description='Measure, in one run: the bare rclpy ping-pong between two processes (the '
                     'transport baseline), lockstep throughput of the full graph with recording, '
-                    'and real-time mode at 1 kHz and 2 kHz.')
+                    'real-time mode at 1 kHz and 2 kHz, and the live view\'s effect on the 1 kHz '
+                    'deadline misses (the same run with live_node and a WebSocket client).')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--lockstep-steps', type=int, default=20000, metavar='N')
     p.add_argument('--realtime-seconds', type=float, default=20.0, metavar='S')
     p.add_argument('--domain-id', type=int, default=None, metavar='N')
+    p.add_argument('--live-pairs', type=int, default=1, metavar='N',
+                   help='1 kHz real-time runs without and with the live view and a client, in '
+                        'alternating pairs (default 1)')
     p.set_defaults(handler=_run)
     return p
 
@@ -25,6 +29,9 @@ def _run(args) -> int:
         raise ConfigError(f'--lockstep-steps {args.lockstep_steps} is invalid; allowed: >= 100')
     if not args.realtime_seconds > 0:
         raise ConfigError(f'--realtime-seconds {args.realtime_seconds!r} is invalid; allowed: > 0')
-    r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id)
+    if not 1 <= args.live_pairs <= 20:
+        raise ConfigError(f'--live-pairs {args.live_pairs} is invalid; allowed: 1 .. 20')
+    r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id,
+                  live_pairs=args.live_pairs)
     print(dump_json(r) if args.json else format_results(r))
     return 0
