@@ -37,6 +37,7 @@ ROSDEP_KEYS = {
     'rosidl_runtime_py': 'rosidl_runtime_py', 'rpyutils': 'rpyutils',
     'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
     'matplotlib': 'python3-matplotlib', 'mcap': 'python3-mcap',
+    'foxglove': 'python3-foxglove-sdk-pip', 'websockets': 'python3-websockets',
 }
 
 
