@@ -117,6 +117,10 @@ def write_analysis_figures(runs, labels: dict, out_dir: str, frf_x: float | None
             if m is not None and r.q is not None and r.q.shape[1] != m.n_modes:
                 warn(f'{r.bag}: {r.q.shape[1]} modal coordinates but its plant model has '
                      f'{m.n_modes} modes; no deflection drawn')
+            elif m is not None and pts and max(pts) > m.length:
+                warn(f'{r.bag}: its beam is {m.length:g} m long, shorter than the deflection points '
+                     f'({max(pts):g} m); no deflection drawn')
+                m = None
             series.append(run_series(r, labels[id(r)], m, pts))
         with_q = [s for s in series if s['q'] is not None]
         if with_q:

@@ -357,3 +357,24 @@ def test_no_switch_marks_without_events(tmp_path, captured):
                            print, print)
     for path, fig in captured:
         assert not any(ax.texts for ax in fig.axes), path
+
+
+def test_a_shorter_beam_than_the_points_gets_no_deflection(tmp_path, captured):
+    """Runs of two beams in one analysis: the points come from the first run's beam; a run whose
+    beam is shorter than a point is left out of the deflection figure with one warning."""
+    from smartbeam_ros.figures import write_analysis_figures
+    runs = _runs_with_events(tmp_path)[:2]
+    for r in runs:
+        r.events = []
+    runs[1].config = json.loads(json.dumps(runs[1].config))
+    runs[1].config['plant'].update({'beam.length': 0.2, 'piezo.centers': [0.06, 0.14]})
+    problems = []
+    out = tmp_path / 'fig'
+    out.mkdir()
+    write_analysis_figures(runs, {id(runs[0]): 'off', id(runs[1]): 'short'}, str(out), None, None,
+                           problems.append, problems.append)
+    assert problems == [f'{runs[1].bag}: its beam is 0.2 m long, shorter than the deflection '
+                        'points (0.21 m); no deflection drawn']
+    fig = next(fig for p, fig in captured if p.endswith('/deflection_impulse.png'))
+    labels = {line.get_label() for ax in fig.axes for line in ax.lines}
+    assert 'off' in labels and 'short' not in labels
