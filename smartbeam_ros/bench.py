@@ -258,10 +258,10 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
             (results['realtime'][0].get('deadline_miss_fraction', 1.0) <= 0.005),
         'realtime 1 kHz p99 latency <= 1 ms':
             (results['realtime'][0].get('latency_us_p99', 1e9) <= 1000.0),
-        'live view: 1 kHz deadline misses rise <= 0.3 percentage points with a client':
+        'live view: 1 kHz deadline misses rise <= 0.3 percentage points with a client (mean of the pairs)':
             (results['live_view']['client_subscribed']
-             and results['live_view']['miss_increase_pp'] is not None
-             and results['live_view']['miss_increase_pp'] <= 0.3),
+             and results['live_view']['mean_miss_increase_pp'] is not None
+             and results['live_view']['mean_miss_increase_pp'] <= 0.3),
     }
     return results
 

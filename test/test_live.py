@@ -477,3 +477,8 @@ def test_the_bench_client_counts_what_the_live_view_sends(procs):
     effect = live_view_effect([({'deadline_miss_fraction': 0.02}, {'deadline_miss_fraction': 0.0215,
                                                                     'live_client': stats})])
     assert effect['miss_increase_pp'] == pytest.approx(0.15) and effect['client_subscribed']
+    # more pairs: the target is judged on their mean, each pair reported
+    two = live_view_effect([({'deadline_miss_fraction': 0.02}, {'deadline_miss_fraction': 0.0215}),
+                            ({'deadline_miss_fraction': 0.03}, {'deadline_miss_fraction': 0.0295})])
+    assert [p['miss_increase_pp'] for p in two['pairs']] == [pytest.approx(0.15), pytest.approx(-0.05)]
+    assert two['mean_miss_increase_pp'] == pytest.approx(0.05) and two['client_subscribed'] is False
