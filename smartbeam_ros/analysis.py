@@ -23,12 +23,12 @@ import json
 import math
 import os
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
 
 from . import topics
-from .formatting import jsonable, markdown_table as _table, numbers
+from .formatting import jsonable, markdown_table as _table, numbers, short_value
 
 METRIC_COLUMNS = (
     ('q_peak', 'q peak'), ('q_rms', 'q RMS'), ('settling_time_s', 'settling (s)'),
@@ -75,6 +75,7 @@ class Run:
     # Timed parameter changes, in order: {'t': s, 'k': sample where it took effect,
     # 'node': owning node, 'name': parameter, 'value': new value}.
     events: list = field(default_factory=list, repr=False)
+    segments: list = field(default_factory=list, repr=False)   # metrics between switches
     v_s: np.ndarray | None = field(default=None, repr=False)   # sensor voltages on the run's time base
 
     @property
@@ -92,7 +93,7 @@ class Run:
                 'mode': self.mode,
                 'sample_rate': self.sample_rate, 'samples': self.samples, 'time_base': self.time_base,
                 'realtime': jsonable(self.realtime), 'events': jsonable(self.events),
-                'modal_state': self.q is not None}
+                'segments': jsonable(self.segments), 'modal_state': self.q is not None}
 
 
 @dataclass
@@ -207,13 +208,15 @@ def _held(values_ns: np.ndarray, data: np.ndarray, at_ns: np.ndarray) -> np.ndar
 
 
 def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: dict | None,
-                       truncated: bool, problems: list[Problem], damaged: bool = False) -> Run:
+                       truncated: bool, problems: list[Problem], damaged: bool = False,
+                       changes: list[dict] | None = None) -> Run:
     """A Run from a recording: ``tagged`` {topic: bag.arrays.Tagged} with the actuator voltages
     and the modal state or, in a recording of a replay (no modal state), the sensor voltages;
     ``dims`` the modal state's data layout, ``cfg`` the stored run configuration, ``status``
-    the plant's final status, ``truncated``/``damaged`` what the bag reader says. Without the
-    modal state the run has sensor and actuator metrics only (``q`` None). Raises Unusable;
-    appends warnings."""
+    the plant's final status, ``truncated``/``damaged`` what the bag reader says, ``changes``
+    the parameter-change records (topics.parse_parameter_change). Without the modal state the
+    run has sensor and actuator metrics only (``q`` None) and no per-segment metrics. Raises
+    Unusable; appends warnings."""
     from . import completeness
     from .metrics import compute_metrics, actuator_metrics, sensor_metrics
 
@@ -313,16 +316,109 @@ def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: d
     else:
         complete, why = None, ['recorded without sample tags (an older recording): completeness '
                                'cannot be checked']
-    controller = cfg.get('controller')
+    run_id = next(iter(set(primary.run))) if primary.tagged and len(set(primary.run)) == 1 else None
+    events = switches(changes or [], run_id, rate)
+    if complete is not None:
+        late = event_problems(cfg.get('events'), events, mode)
+        if late:
+            complete, why = False, why + late
+    controller = switched_label(cfg.get('controller'), events)
     disturbance = cfg.get('disturbance') if isinstance(cfg.get('disturbance'), str) else dist.get('kind')
-    return Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
-               metrics=metrics, truncated=truncated, mode=mode, sample_rate=rate,
-               time_base=time_base, t=t, q=q, v_a=v_a, config=cfg, complete=complete, problems=why,
-               status=status, v_command=v_command, damaged=damaged, v_s=v_s)
+    run = Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
+              metrics=metrics, truncated=truncated, mode=mode, sample_rate=rate,
+              time_base=time_base, t=t, q=q, v_a=v_a, config=cfg, complete=complete, problems=why,
+              status=status, v_command=v_command, damaged=damaged, events=events, v_s=v_s)
+    # per segment: the modal metrics need the modal state (a replay's recording has none)
+    if events and q is not None and time_base.startswith('sample index'):
+        run.segments = segment_metrics(run, dist, vlim, v_command, settling_window_of(cfg))
+    return run
 
 
 def _name(stream, tagged: dict) -> str:
     return next((topic for topic, a in tagged.items() if a is stream), 'the stream')
+
+
+def switched_label(controller, events: list[dict]):
+    """'pd -> psmc_aac' for a run whose controller_type was switched: it is not one law."""
+    switched = [str(e['value']) for e in events if e['name'] == 'controller_type']
+    return ' -> '.join([str(controller)] + switched) if controller and switched else controller
+
+
+def simulation_segments(sim, events: list[dict]) -> list[dict]:
+    """segment_metrics of an in-process run (simulation.SimResult) with its switches."""
+    run = Run(bag='', controller='', disturbance='', metrics={}, truncated=False, mode='simulation',
+              sample_rate=sim.rate, time_base='sample index k -> t_k', t=sim.t, q=sim.q,
+              v_a=sim.v_applied if sim.v_applied is not None else sim.v_a, events=events)
+    return segment_metrics(run, sim.disturbance, sim.voltage_limit,
+                           sim.v_a if sim.v_applied is not None else None, sim.settling_window)
+
+
+def switches(changes: list[dict], run_id: str | None, rate: float | None) -> list[dict]:
+    """The run's parameter switches from its change records: one entry per parameter, in
+    sample order. A record at sample 0 is the run's starting configuration, not a switch."""
+    out = []
+    for rec in changes:
+        if run_id is not None and rec.get('run') != run_id:
+            continue
+        if rec['k'] < 1:
+            continue
+        for name, value in rec['set'].items():
+            out.append({'t': rec['k'] / rate if rate else None, 'k': rec['k'], 'node': rec['node'],
+                        'name': name, 'value': value})
+    return sorted(out, key=lambda e: (e['k'], e['node'], e['name']))
+
+
+def event_problems(scheduled, events: list[dict], mode: str | None) -> list[str]:
+    """Scheduled events (the run configuration's) against the recorded switches. In lockstep
+    and in-process each must have taken effect at its sample exactly; in real time it must
+    have taken effect (where is reported by the switch itself)."""
+    if not isinstance(scheduled, list):
+        return []
+    problems = []
+    exact = mode in INDEXED_MODES
+    for item in scheduled:
+        if not isinstance(item, dict) or not isinstance(item.get('set'), dict):
+            continue
+        for name, value in item['set'].items():
+            hits = [e for e in events if e['node'] == item.get('node') and e['name'] == name
+                    and e['value'] == value]
+            where = f"event at {item.get('at')} s ({item.get('node')}: {name}={value})"
+            if not hits:
+                problems.append(f'{where} is not in the recording (no parameter-change record)')
+            elif exact and not any(e['k'] == item.get('k') for e in hits):
+                problems.append(f"{where} took effect at sample {hits[0]['k']}, not at its sample "
+                                f"{item.get('k')}")
+    return problems
+
+
+def segment_metrics(run: Run, dist: dict, vlim, v_command, settling_window) -> list[dict]:
+    """The metrics between consecutive switches (and before the first, after the last)."""
+    from .metrics import compute_metrics
+    n = run.samples
+    bounds = sorted({0, n} | {e['k'] for e in run.events if 0 < e['k'] < n})
+    out = []
+    for lo, hi in zip(bounds, bounds[1:]):
+        if hi - lo < 2:
+            continue
+        label = '; '.join(f"{e['name']}={_value_text(e['value'])}" for e in run.events if e['k'] == lo)
+        vc = v_command[lo:hi] if v_command is not None else run.v_a[lo:hi]
+        try:
+            metrics = compute_metrics(run.t[lo:hi], run.q[lo:hi], vc, dist, vlim,
+                                      v_applied=run.v_a[lo:hi] if v_command is not None else None,
+                                      settling_window=settling_window)
+        except (ValueError, TypeError, KeyError):
+            continue
+        out.append({'from_k': lo, 'to_k': hi, 't_start': float(run.t[lo]),
+                    't_end': float(run.t[hi - 1]), 'after': label or 'start', 'metrics': metrics})
+    return out
+
+
+def _value_text(value) -> str:
+    if isinstance(value, float):
+        return f'{value:g}'
+    if isinstance(value, list):
+        return '[' + ', '.join(_value_text(v) for v in value) + ']'
+    return str(value)
 
 
 def one_line(exc: BaseException) -> str:
@@ -344,6 +440,20 @@ def markdown_table(runs: Iterable[Run]) -> str:
                             _complete_cell(r)] for r in runs))
 
 
+def segments_table(runs: Iterable[Run]) -> str:
+    """One row per segment between parameter switches, for the runs that have switches."""
+    rows = []
+    for r in runs:
+        for seg in r.segments:
+            rows.append([os.path.basename(os.path.normpath(r.bag)), seg['after'],
+                         f"{seg['t_start']:.3f} .. {seg['t_end']:.3f}"]
+                        + [numbers(seg['metrics'].get(key), ', ', 3) for key, _ in METRIC_COLUMNS])
+    if not rows:
+        return ''
+    head = ['bag', 'from the switch', 't (s)'] + [label for _, label in METRIC_COLUMNS]
+    return _table(head, rows)
+
+
 def _complete_cell(r: Run) -> str:
     return {True: 'yes', False: 'NO', None: 'unknown'}[r.complete]
 
@@ -356,6 +466,41 @@ def _model_params(cfg: dict) -> dict | None:
     if not isinstance(plant, dict):
         return None
     return {k: v for k, v in plant.items() if k in MODEL_PARAMS} or None
+
+
+def run_labels(runs: Sequence[Run], limit: int = 3) -> list[str]:
+    """A legend label per run that says what tells it apart from the others: the controller,
+    then (for runs that share it) up to ``limit`` configuration entries that differ between
+    those runs (comparison.differences: bookkeeping left out, one name for a parameter the
+    nodes agree on), else the bag's name."""
+    from .comparison import differences
+    from .plots import controller_label
+    labels = [controller_label(r.controller) for r in runs]
+    groups: dict[str, list[int]] = {}
+    for i, r in enumerate(runs):
+        groups.setdefault(r.controller, []).append(i)
+    for members in groups.values():
+        if len(members) < 2:
+            continue
+        diffs = [d for d in differences([runs[i] for i in members])
+                 if d['name'] not in ('controller', 'disturbance')][:limit]
+        for j, i in enumerate(members):
+            items = [f"{d['name']}={short_value(d['values'][j])}" for d in diffs]
+            labels[i] = ', '.join([labels[i]] + items)
+    for i, label in enumerate(labels):
+        if labels.count(label) > 1:
+            labels[i] = f'{label} ({os.path.basename(os.path.normpath(runs[i].bag))})'
+    return labels
+
+
+def labels_by_disturbance(runs: Sequence[Run]) -> dict[int, str]:
+    """{id(run): run_labels label} within each disturbance (the figures are drawn per
+    disturbance, so what differs is said within one)."""
+    groups: dict[str, list[Run]] = {}
+    for r in runs:
+        groups.setdefault(r.disturbance, []).append(r)
+    return {id(r): label for members in groups.values()
+            for r, label in zip(members, run_labels(members))}
 
 
 def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
@@ -376,7 +521,6 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
 
     os.makedirs(out_dir, exist_ok=True)
     runs = result.runs
-    from .comparison import analysis_labels
     from .figures import write_analysis_figures
 
     def warn(message: str) -> None:
@@ -394,12 +538,15 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
         warn(f'{final}: the bags hold different plants; model figures use the plant of '
              f'{with_plant[0].bag}')
     result.outputs += [shown(p) for p in write_analysis_figures(
-        runs, analysis_labels(runs), out_dir, frf_x, points, warn, fatal)]
+        runs, labels_by_disturbance(runs), out_dir, frf_x, points, warn, fatal)]
 
     md_path = os.path.join(out_dir, 'metrics.md')
     with open(md_path, 'w', encoding='utf-8') as f:
         f.write('# Run metrics\n\n')
         f.write(markdown_table(runs))
+        if any(r.segments for r in runs):
+            f.write('\n## Between parameter switches\n\n')
+            f.write(segments_table(runs))
         f.write('\nPer-mode values are listed mode 1 first; per-actuator values actuator 1 first.\n\n')
         defined = {**DEFINITIONS, **(SENSOR_DEFINITIONS if any(r.q is None for r in runs) else {})}
         for key, text in defined.items():

@@ -1,7 +1,8 @@
 """Comparing runs: what differs between them, and every metric's difference (no ROS import).
 
 ``differences(runs)``: the configuration entries whose values are not the
-same in every run (controller, disturbance, mode, rate, duration, and each
+same in every run (controller, disturbance, mode, rate, duration, the
+recorded parameter switches (``events``), and each
 node's parameters as the bag stored them), one entry per parameter name
 when the nodes that carry it agree (``beam.length`` rather than
 ``plant.beam.length`` and ``controller_params.beam.length``). Bookkeeping
@@ -12,14 +13,16 @@ names) is left out.
 each run and its difference to the first run (the reference), absolute and in
 percent of |reference| (None where the reference is 0 or a value is None).
 
-``legend_labels(runs)``: what a legend says of each run; ``analysis_labels``
-the controller's name, made distinct by what differs when two runs share it.
+``legend_labels(runs)``: what a legend says of each run in a comparison (an
+analysis labels its runs with ``analysis.run_labels``, which uses ``differences``).
 """
 from __future__ import annotations
 
 import math
 import os
 from typing import Sequence
+
+from .formatting import short_value
 
 # Differ between any two runs and say nothing about the experiment.
 _BOOKKEEPING = {'run_id', 'version', 'package', 'source', 'param_files', 'n_steps', 'disturbance_info',
@@ -51,10 +54,20 @@ def _norm(v):
     return tuple(_norm(x) for x in v) if isinstance(v, list) else v
 
 
+def events_text(events) -> str:
+    """A run's recorded switches in one entry: '0.3 s pd.kd=[50]; 0.6 s controller_type=psmc_aac'
+    ('none' without), so runs that differ only in their switches say so."""
+    if not events:
+        return 'none'
+    return '; '.join(f"{e['t']:g} s {e['name']}={short_value(e['value'])}" if e.get('t') is not None
+                     else f"k={e['k']} {e['name']}={short_value(e['value'])}" for e in events)
+
+
 def differences(runs) -> list[dict]:
     """[{'name', 'values': [value per run]}] for every entry that is not the same in all runs,
     in the order: top-level facts, then parameters by name."""
-    entries = [_entries(r.config or {}) for r in runs]
+    entries = [{**_entries(r.config or {}), ('', 'events'): events_text(getattr(r, 'events', None))}
+               for r in runs]
     keys = []
     for e in entries:
         keys += [k for k in e if k not in keys]
@@ -80,23 +93,13 @@ def differences(runs) -> list[dict]:
     return out
 
 
-def _short(v) -> str:
-    if isinstance(v, float):
-        return f'{v:.6g}'
-    if isinstance(v, bool):
-        return 'true' if v else 'false'
-    if isinstance(v, list):
-        return '[' + ','.join(_short(x) for x in v) + ']'
-    return str(v)
-
-
 def legend_labels(runs, diffs: list[dict] | None = None, limit: int = 3) -> list[str]:
     """'A: controller=pd, disturbance=sine' per run: its letter and what differs (at most
     ``limit`` entries, then '+N more'); the bag's name when nothing in the configuration does."""
     diffs = differences(runs) if diffs is None else diffs
     out = []
     for i, r in enumerate(runs):
-        items = [f'{d["name"]}={_short(d["values"][i])}' for d in diffs[:limit]]
+        items = [f'{d["name"]}={short_value(d["values"][i])}' for d in diffs[:limit]]
         if len(diffs) > limit:
             items.append(f'+{len(diffs) - limit} more')
         what = ', '.join(items) if items else os.path.basename(os.path.normpath(r.bag))
@@ -106,27 +109,6 @@ def legend_labels(runs, diffs: list[dict] | None = None, limit: int = 3) -> list
 
 def letter(i: int) -> str:
     return LETTERS[i] if i < len(LETTERS) else f'R{i + 1}'
-
-
-def analysis_labels(runs) -> dict[int, str]:
-    """{id(run): label}: the controller's name, and where several runs share it (within one
-    disturbance), what differs between those, else their bags' names."""
-    from .plots import controller_label
-    out = {}
-    groups: dict[tuple, list] = {}
-    for r in runs:
-        groups.setdefault((r.disturbance, r.controller), []).append(r)
-    for (_, controller), members in groups.items():
-        base = controller_label(controller)
-        if len(members) == 1:
-            out[id(members[0])] = base
-            continue
-        diffs = [d for d in differences(members) if d['name'] not in ('controller', 'disturbance')]
-        for i, r in enumerate(members):
-            items = [f'{d["name"]}={_short(d["values"][i])}' for d in diffs[:2]]
-            what = ', '.join(items) if items else os.path.basename(os.path.normpath(r.bag))
-            out[id(r)] = f'{base} ({what})'
-    return out
 
 
 def _unit(key: str) -> str:
@@ -189,7 +171,7 @@ def markdown(runs, rows: Sequence[dict], diffs: Sequence[dict]) -> str:
     lines.append('')
     if diffs:
         head = ['parameter'] + [letter(i) for i in range(len(runs))]
-        lines.append(markdown_table(head, ([cell(d['name'])] + [cell(_short(v)) for v in d['values']]
+        lines.append(markdown_table(head, ([cell(d['name'])] + [cell(short_value(v)) for v in d['values']]
                                            for d in diffs)))
     else:
         lines.append('The runs have the same configuration.\n')

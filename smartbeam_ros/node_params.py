@@ -54,6 +54,10 @@ REALTIME_PRIORITY = ParamSpec('realtime_priority', 0, 'int',
                               low=0, high=98)
 
 PLANT_LOOP_PARAMS = spec_table([
+    ParamSpec('autostart', True, 'bool',
+              'true: start the run at once and exit after it (ros2 run with a duration); false: a '
+              'graph that stays up: each lifecycle activate (/plant_node/change_state) starts a run '
+              'with the parameters set then, and the node returns to inactive after it'),
     ParamSpec('mode', 'lockstep', 'string',
               'lockstep: the plant steps only when the controller and disturbance answered '
               '(simulated time on /clock); realtime: wall-clock timer, zero-order hold',
@@ -83,12 +87,28 @@ PLANT_LOOP_PARAMS = spec_table([
               'Real time: a command is applied only while the sample it answers is at most this '
               'many samples old; older ones are refused (counted as late) and a held command that '
               'grows older gives zero actuation', 'samples', low=0, high=1000),
+    ParamSpec('hold_before', [-1], 'int_array',
+              "Lockstep: before publishing each of these samples the plant announces 'held' (with k) "
+              'on /beam/plant_status and waits until release >= k, so that parameter changes made '
+              'meanwhile take effect exactly at sample k (timed events); [-1]: no holds (a ROS '
+              'array parameter cannot default to empty)', 'samples', low=-1),
+    ParamSpec('release', -1, 'int',
+              'Lockstep: the plant continues past a hold before sample k once release >= k (set it '
+              'after the changes for sample k were acknowledged); back to -1 at the start of every run', 'samples', low=-1),
+    ParamSpec('hold_timeout', 60.0, 'double',
+              'Lockstep: a hold without release for this long fails the run', 's',
+              low=0.0, low_open=True),
     ParamSpec('ack_timeout', 5.0, 'double',
               'At the end of a run, how long to wait for every subscriber to acknowledge the '
               "plant's samples before the run is announced done", 's', low=0.0, low_open=True),
 ])
 # Changing the model or the loop of a running plant has no sensible meaning.
-PLANT_ADJUSTABLE = frozenset({'step_timeout', 'watchdog_timeout', 'progress_interval'})
+PLANT_ADJUSTABLE = frozenset({'step_timeout', 'watchdog_timeout', 'progress_interval', 'release',
+                              'hold_timeout'})
+# A run's own settings: a graph that stays up takes each run's values between runs.
+PLANT_BETWEEN_RUNS = frozenset({'duration', 'run_id', 'hold_before', 'wait_for_recorder',
+                                'start_timeout', 'start_settle', 'ack_timeout', 'max_command_age'})
+RECORDER_BETWEEN_RUNS = frozenset({'output', 'run_config', 'chunk_size', 'chunk_duration'})
 
 
 def peer_param(role: str, node: str) -> ParamSpec:
@@ -121,11 +141,18 @@ DISTURBANCE_LOOP_PARAMS = spec_table([
     ParamSpec('trigger', 'clock', 'string',
               'clock: one value per /clock tick (lockstep); timer: own wall-clock timer (real time)',
               choices=('clock', 'timer')),
-    ParamSpec('publish_rate', 1000.0, 'double', 'Timer rate when trigger is timer', 'Hz',
-              low=0.0, low_open=True, high=100000.0),
+    ParamSpec('realtime_lead', 0.05, 'double',
+              "trigger timer: h(t_k) is published this long before sample k is due on the plant's "
+              'clock, so a disturbance node scheduled late by less than that still acts on time; a '
+              'force parameter change takes effect about this long after it is accepted', 's',
+              low=0.0, low_open=True, high=1.0),
 ])
 
 RECORDER_PARAMS = spec_table([
+    ParamSpec('autostart', True, 'bool',
+              'true: record from start-up until the plant\'s run ends, then exit; false: a graph '
+              'that stays up: each lifecycle activate (/recorder_node/change_state) records one run '
+              'into output, and the node returns to inactive after it'),
     ParamSpec('output', '', 'string',
               'Bag directory to create (new or empty); empty: rosbag2_YYYY_MM_DD-HH_MM_SS in the '
               'working directory, as ros2 bag record names it'),
@@ -180,10 +207,19 @@ LIVE_PARAMS = spec_table([
 ])
 
 
-def _read_only(table: dict[str, ParamSpec], adjustable=frozenset()) -> dict[str, ParamSpec]:
-    """The table with every parameter outside ``adjustable`` marked read-only."""
-    return {name: spec if name in adjustable else dataclasses.replace(spec, read_only=True)
-            for name, spec in table.items()}
+def _read_only(table: dict[str, ParamSpec], adjustable=frozenset(),
+               between_runs=frozenset()) -> dict[str, ParamSpec]:
+    """The table with every parameter outside ``adjustable`` and ``between_runs`` marked
+    read-only, and those in ``between_runs`` fixed while a run is in progress."""
+    out = {}
+    for name, spec in table.items():
+        if name in between_runs:
+            out[name] = dataclasses.replace(spec, read_only=False, between_runs=True)
+        elif name in adjustable:
+            out[name] = spec
+        else:
+            out[name] = dataclasses.replace(spec, read_only=True)
+    return out
 
 
 @lru_cache(maxsize=None)
@@ -198,7 +234,8 @@ def _tables() -> dict[str, dict[str, ParamSpec]]:
     return {
         PLANT_NODE: _read_only({**MODEL_PARAMS, **PLANT_IO_PARAMS, **node_common, **PLANT_LOOP_PARAMS,
                                 'peers.controller': PEER_CONTROLLER,
-                                'peers.disturbance': PEER_DISTURBANCE}, PLANT_ADJUSTABLE),
+                                'peers.disturbance': PEER_DISTURBANCE}, PLANT_ADJUSTABLE,
+                               PLANT_BETWEEN_RUNS | set(PLANT_IO_PARAMS)),
         # The control law and its gains can be switched on a running controller; its model cannot.
         CONTROLLER_NODE: {**_read_only({**MODEL_PARAMS, **node_common, **CONTROLLER_LOOP_PARAMS}),
                           **CONTROLLER_PARAMS},
@@ -208,11 +245,15 @@ def _tables() -> dict[str, dict[str, ParamSpec]]:
                                          'peers.plant': PEER_PLANT})},
         RECORDER_NODE: _read_only({'qos_depth': QOS_DEPTH, **RECORDER_PARAMS, 'peers.plant': PEER_PLANT,
                                    'peers.controller': PEER_CONTROLLER,
-                                   'peers.disturbance': PEER_DISTURBANCE}),
+                                   'peers.disturbance': PEER_DISTURBANCE}, between_runs=RECORDER_BETWEEN_RUNS),
         REPLAY_NODE: _read_only(REPLAY_PARAMS),
         # The beam model (the plant's, for the deflection channel) and the server: fixed at start.
         LIVE_NODE: _read_only({**MODEL_PARAMS, **LIVE_PARAMS}),
     }
+
+
+# Parameters rclpy declares on every node itself (not in the tables; a parameter file may set them).
+ROS_OWNED = frozenset({'use_sim_time', 'start_type_description_service'})
 
 
 def node_table(node: str) -> dict[str, ParamSpec]:

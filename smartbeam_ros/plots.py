@@ -35,14 +35,15 @@ from matplotlib.ticker import NullFormatter, NullLocator
 
 CONTROLLER_LABELS = {'off': 'open loop (off)', 'pd': 'PD', 'psmc_aac': 'PSMC+AAC'}
 CONTROLLER_ORDER = ('off', 'pd', 'psmc_aac')
-# Distinct line styles for overlaid runs (compare): colour and dash both change.
-STYLES = ('-', '--', ':', '-.', (0, (5, 1, 1, 1)), (0, (1, 2)))
-# In an analysis PSMC+AAC often lies exactly on PD (its linear region): dashed, so both show.
-CONTROLLER_STYLES = {'psmc_aac': '--'}
+# Distinct line styles, one per run of a figure (colour and dash both change), so a curve
+# drawn exactly over another (PD and an unsaturated PSMC+AAC, a sweep's neighbours) still
+# shows. No ':' among them: dotted lines mark parameter switches and resonances.
+STYLES = ('-', (0, (5, 3)), (0, (1, 2)), (0, (6, 2, 1, 2)), '-.', (0, (5, 1, 1, 1)))
 
 
 def controller_label(name: str) -> str:
-    return CONTROLLER_LABELS.get(name, name)
+    # a switched run is labelled 'pd -> psmc_aac' by the analysis
+    return ' -> '.join(CONTROLLER_LABELS.get(c, c) for c in str(name).split(' -> '))
 
 
 def _sorted_series(series: Sequence[dict]) -> list[dict]:
@@ -57,11 +58,9 @@ def _label(s: dict) -> str:
 
 
 def _line_kw(s: dict, i: int) -> dict:
-    kw = {'linewidth': 0.9, 'color': s.get('color', f'C{i % 10}')}
-    style = s.get('style', CONTROLLER_STYLES.get(s.get('controller', '')))
-    if style is not None:
-        kw['linestyle'] = style
-    return kw
+    # the later, dashed lines a little wider, so the solid first one shows between the dashes
+    return {'linewidth': 0.9 if i == 0 else 1.3, 'color': s.get('color', f'C{i % 10}'),
+            'linestyle': s.get('style', STYLES[i % len(STYLES)])}
 
 
 def _save(fig: Figure, path: str) -> str:

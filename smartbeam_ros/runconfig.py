@@ -21,7 +21,8 @@ import yaml
 
 from . import __version__
 from .locations import preset_file, preset_names
-from .node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, known_names, run_nodes
+from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, ROS_OWNED, known_names,
+                          node_table, run_nodes)
 from .params import ConfigError, load_param_file, load_param_files, resolve, yaml_load
 
 CONTROLLER_PRESET_PREFIX = 'controller_'
@@ -72,6 +73,7 @@ class RunConfig:
     duration: float
     views: dict[str, dict[str, Any]]
     param_files: list[str] = field(default_factory=list)
+    events: list = field(default_factory=list)   # events.Change, in sample order
 
     @property
     def plant(self) -> dict[str, Any]:
@@ -126,6 +128,7 @@ class RunConfig:
             'controller_params': copy.deepcopy(self.controller_params),
             'disturbance_params': copy.deepcopy(self.disturbance_params),
             'param_files': list(self.param_files),
+            'events': [c.to_dict() for c in self.events],
         }
 
     def node_param_document(self, extra: dict[str, dict[str, Any]] | None = None) -> dict:
@@ -153,10 +156,12 @@ class RunConfig:
 def build_run_config(controller: str | None = None, disturbance: str | None = None,
                      sample_rate: float | None = None, duration: float | None = None,
                      mode: str | None = None, param_files: Sequence[str] = (),
-                     overrides: dict[str, Any] | None = None) -> RunConfig:
+                     overrides: dict[str, Any] | None = None,
+                     events: Sequence = ()) -> RunConfig:
     """Resolve every node's view; raise ConfigError on anything invalid.
 
-    ``overrides`` apply to every node that knows the name (like ``-p`` on all).
+    ``overrides`` apply to every node that knows the name (like ``-p`` on all);
+    ``events`` (events.Event) are scheduled and checked against the resolved views.
     """
     from .controllers import CONTROLLER_TYPES
     specs = run_nodes()
@@ -181,11 +186,20 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
     for name in cli:
         if name not in known:
             raise ConfigError(f'unknown parameter {name}')
+        # Named as what it is (an override), not after the parameter files.
+        spec = next(table[name] for table in specs.values() if name in table)
+        cli[name] = spec.validate(cli[name], 'override')
 
     views: dict[str, dict[str, Any]] = {}
     for node, table in specs.items():
         raw = load_param_files(files, [node])
         for name in raw:
+            if name in ROS_OWNED:
+                # rclpy's own (use_sim_time): a node takes it, a run's views do not carry it
+                if not isinstance(raw[name], bool):
+                    raise ConfigError(f'parameter {name} = {raw[name]!r} (for {node}) is invalid; '
+                                      'allowed: true or false')
+                continue
             if name not in known:
                 where = next((f for f in files if name in load_param_files([f], [node])), '')
                 raise ConfigError(f'{where}: unknown parameter {name}' if where else
@@ -208,9 +222,32 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
     dist_name = disturbance
     if dist_name is None:
         dist_name = _preset_name(views[DISTURBANCE_NODE], presets)
+    from .events import schedule
+    changes = schedule(list(events), views, plant['sample_rate'],
+                       int(round(plant['duration'] * plant['sample_rate'])))
     return RunConfig(controller=ctrl['controller_type'], disturbance=dist_name, mode=plant['mode'],
                      sample_rate=plant['sample_rate'], duration=plant['duration'], views=views,
-                     param_files=files)
+                     param_files=files, events=changes)
+
+
+def run_config_from_node_values(values: dict[str, dict[str, Any]]) -> RunConfig:
+    """The RunConfig of a running graph, from what each node's parameter service answered
+    (``values``: plant, controller and disturbance node -> {name: value}); raises
+    ConfigError naming the node and parameter when an answer is missing or not allowed."""
+    views: dict[str, dict[str, Any]] = {}
+    for node in (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE):
+        table = node_table(node)   # a view is the node's whole table (build_run_config)
+        got = values.get(node) or {}
+        missing = sorted(set(table) - set(got))
+        if missing:
+            raise ConfigError(f'{node} did not report parameter {missing[0]}'
+                              + (f' (and {len(missing) - 1} more)' if len(missing) > 1 else ''))
+        views[node] = resolve(table, {k: got[k] for k in table}, source=f'{node} (parameter service)')
+    plant, ctrl = views[PLANT_NODE], views[CONTROLLER_NODE]
+    return RunConfig(controller=ctrl['controller_type'],
+                     disturbance=_preset_name(views[DISTURBANCE_NODE], disturbance_presets()),
+                     mode=plant['mode'], sample_rate=plant['sample_rate'], duration=plant['duration'],
+                     views=views)
 
 
 def _preset_name(dist_view: dict[str, Any], presets: dict[str, dict[str, Any]]) -> str:

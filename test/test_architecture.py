@@ -21,7 +21,7 @@ CORE = {'params', 'model', 'controllers', 'disturbance', 'metrics', 'simulation'
         'analysis', 'plots', 'signals', 'figures', 'comparison'}
 # ROS-free support the core and everything above may use.
 ROS_FREE_SUPPORT = {'formatting', 'outputs', 'node_params', 'runconfig', 'locations', 'docs_params',
-                    'steps', 'completeness', 'axes'}
+                    'steps', 'completeness', 'axes', 'events'}
 ROS_PACKAGES = {'rclpy', 'std_msgs', 'rosgraph_msgs', 'rcl_interfaces', 'builtin_interfaces',
                 'lifecycle_msgs', 'rosidl_runtime_py', 'rpyutils', 'ament_index_python', 'mcap',
                 'mcap_ros2'}
@@ -142,11 +142,13 @@ def test_bag_info_reads_bags_and_runs_only():
 
 
 def test_only_the_application_layer_orchestrates_runs():
-    # graph.Graph starts node processes and simulation.simulate runs the loop:
-    # only experiment decides what a run is and runs it.
-    for what in (f'{PKG}.graph.Graph', f'{PKG}.simulation.simulate'):
-        users = {name for name, imp in GRAPH.items() if what in imp}
-        assert users <= {'experiment'}, (what, users)
+    # graph.Graph starts node processes and simulation.simulate runs the loop: only the
+    # application layer (experiment: one run; livegraph: a graph that stays up) starts
+    # processes, and only experiment runs the loop.
+    users = {name for name, imp in GRAPH.items() if f'{PKG}.graph.Graph' in imp}
+    assert users <= {'experiment', 'livegraph'}, users
+    users = {name for name, imp in GRAPH.items() if f'{PKG}.simulation.simulate' in imp}
+    assert users <= {'experiment'}, users
 
 
 def test_core_imports_load_no_ros_at_run_time():

@@ -308,13 +308,13 @@ def _runs_with_events(tmp_path):
 
 
 def test_every_figure_keeps_its_labels_clear_and_marks_the_switches(tmp_path, captured):
-    from smartbeam_ros.comparison import analysis_labels
+    from smartbeam_ros.analysis import labels_by_disturbance
     from smartbeam_ros.figures import write_analysis_figures
     runs = _runs_with_events(tmp_path)
     problems = []
     out = tmp_path / 'fig'
     out.mkdir()
-    paths = write_analysis_figures(runs, analysis_labels(runs), str(out), None, None,
+    paths = write_analysis_figures(runs, labels_by_disturbance(runs), str(out), None, None,
                                    problems.append, problems.append)
     assert problems == []
     names = sorted(p.rsplit('/', 1)[1] for p in paths)

@@ -237,3 +237,31 @@ def test_compare_needs_two_runs(two_runs, tmp_path, capsys):
     assert err.strip().splitlines() == ['smartbeam compare: error: 1 run(s) to compare; allowed: at least two bags']
     code, out, err = cli(['compare', pa, str(tmp_path / 'missing')], capsys)
     assert code == 2 and 'no such file or directory' in err and 'Traceback' not in err
+
+
+def test_info_and_compare_of_a_run_with_switches(tmp_path, capsys):
+    """Events as a recording carries them (the in-process bag's parameter-change records, the
+    schedule this test gives): info lists each at its sample, compare says what differs."""
+    from smartbeam_ros.events import parse_event
+    from smartbeam_ros.experiment import run_in_process
+    from smartbeam_ros.runconfig import build_run_config
+    switched = build_run_config('pd', 'impulse', duration=1.0,
+                                events=[parse_event('0.3:pd.kd=[50.0]'),
+                                        parse_event('0.6:controller_type=psmc_aac')])
+    run_in_process(switched, str(tmp_path / 'sw'))
+    run_in_process(build_run_config('pd', 'impulse', duration=1.0), str(tmp_path / 'plain'))
+    code, out, err = cli(['info', str(tmp_path / 'sw'), '--json'], capsys)
+    assert code == 0, err
+    (info,) = json.loads(out)['bags']
+    events = [(e['k'], e['node'], e['name'], e['value']) for e in info['run']['events']]
+    assert events == [(300, 'controller_node', 'pd.kd', [50.0]),
+                      (600, 'controller_node', 'controller_type', 'psmc_aac')]
+    assert info['run']['complete'] is True and info['run']['controller'] == 'pd -> psmc_aac'
+    code, out, err = cli(['info', str(tmp_path / 'sw')], capsys)
+    assert code == 0 and 'Events:' in out and 'controller_type = psmc_aac' in out
+    code, out, err = cli(['compare', str(tmp_path / 'plain'), str(tmp_path / 'sw'), '--json'], capsys)
+    assert code == 0, err
+    doc = json.loads(out)
+    assert [r['controller'] for r in doc['runs']] == ['pd', 'pd -> psmc_aac']
+    assert {'name': 'events', 'values': ['none', '0.3 s pd.kd=[50]; 0.6 s controller_type=psmc_aac']} \
+        in doc['differences'], doc['differences']

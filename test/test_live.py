@@ -449,6 +449,7 @@ def test_smartbeam_run_live_on_a_busy_port_is_refused_before_the_run(tmp_path, r
     (['--live-port', '70000', '--live'], ['--live-port', '70000', 'allowed']),
     (['--live-rate', '0', '--live'], ['--live-rate', '0', 'allowed']),
     (['--live-port', '9000'], ['--live-port', 'without --live']),
+    (['--live', '--attach'], ['--live is invalid with --attach', 'allowed', 'live_node']),
 ])
 def test_run_live_options_bad_input(tmp_path, args, words):
     p = subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli', 'run', '--controller', 'pd',

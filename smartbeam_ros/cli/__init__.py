@@ -1,5 +1,5 @@
 """The `smartbeam` command: model, simulate, analyze, info, compare, run, bench, study, replay,
-reindex, estop, conformance, param.
+reindex, estop, conformance, param, up.
 
 Each subcommand lives in its own module of this package with
 ``register(subparsers)``; this file only dispatches and turns expected failures
@@ -20,7 +20,7 @@ from ..params import ConfigError
 
 # One module per command, each with register(subparsers), in help order.
 SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'info', 'compare', 'run', 'bench', 'study',
-                      'replay', 'reindex', 'estop', 'conformance', 'param')
+                      'replay', 'reindex', 'estop', 'conformance', 'param', 'up')
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -25,6 +25,10 @@ def register(subparsers):
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--keep-logs', metavar='DIR', default=None,
                    help='keep the node logs in DIR (default: removed after a good run)')
+    p.add_argument('--attach', action='store_true',
+                   help='run on a graph that is already up (smartbeam up, or the four nodes started '
+                        'with autostart:=false) instead of starting one; its read-only values (mode, '
+                        'rate, beam) must be the run\'s')
     live = p.add_argument_group('live view', 'watch the run in the Foxglove app (live_node: Foxglove '
                                 'WebSocket protocol, read-only, rate-bounded; layout '
                                 'config/foxglove_layout.json)')
@@ -51,6 +55,13 @@ def live_options(args) -> dict | None:
             from ..params import ConfigError
             raise ConfigError(f'{extra[0]} is invalid without --live; allowed: --live {extra[0]} ...')
         return None
+    if getattr(args, 'attach', False):
+        from ..params import ConfigError
+        # The graph that stays up is not this command's to extend: a live view beside it is
+        # started by hand (it serves whatever runs on the graph).
+        raise ConfigError('--live is invalid with --attach; allowed: --live on a graph this command '
+                          'starts, or live_node started beside the attached graph '
+                          '(ros2 run smartbeam_ros live_node)')
     table = node_table(LIVE_NODE)
     options = {'host': args.live_host,
                'port': LIVE_DEFAULT_PORT if args.live_port is None else args.live_port}
@@ -79,8 +90,14 @@ def run(args) -> int:
     # Refused before any node starts; the recorder creates the bag in out.work,
     # which is put in place only when the run is complete.
     with OutputDir(args.out, 'bag', args.overwrite, create=False) as out:
-        result = run_through_graph(cfg, out.work, args.domain_id, show, args.keep_logs,
-                                   allow_unstable=args.allow_unstable, live=live, on_live=on_live)
+        if args.attach:
+            from ..livegraph import LiveGraph
+            with LiveGraph(args.domain_id) as graph:
+                graph.attach(cfg)
+                result = graph.run(cfg, out.work, show)
+        else:
+            result = run_through_graph(cfg, out.work, args.domain_id, show, args.keep_logs,
+                                       allow_unstable=args.allow_unstable, live=live, on_live=on_live)
         if result.ok:
             out.commit()
         else:
