@@ -174,9 +174,14 @@ def load_run(path: str, problems: list[Problem]):
     if not any(reader.message_counts.values()):
         cut = '; truncated before the first chunk' if reader.truncated else ''
         raise Unusable(f'{path}: empty bag (no messages{cut})')
-    for topic in (topics.MODAL_STATE, topics.ACTUATOR):
+    # The run's samples come from the modal state, or in a recording of a replay (which has
+    # no plant) from the sensor voltages; either way with the controller's answers.
+    base = topics.MODAL_STATE if topics.MODAL_STATE in reader.topics else topics.SENSOR
+    for topic in (base, topics.ACTUATOR):
         if topic not in reader.topics:
-            raise Unusable(f'{path}: no {topic} topic, so not a smartbeam run (topics: {have})')
+            need = (f'{topics.MODAL_STATE} or {topics.SENSOR} topic' if topic == base
+                    else f'{topic} topic')
+            raise Unusable(f'{path}: no {need}, so not a smartbeam run (topics: {have})')
         if not reader.message_counts.get(topic):
             raise Unusable(f'{path}: no messages on {topic}')
     cfg = reader.metadata
@@ -186,7 +191,8 @@ def load_run(path: str, problems: list[Problem]):
     wanted = [t for t in topics.PER_SAMPLE_TOPICS if reader.topics.get(t) == topics.FLOAT_ARRAY]
     seen = len(reader.warnings)
     tagged = reader.tagged(wanted)  # one pass over the file
-    dims, status = reader.dims(topics.MODAL_STATE), plant_status(reader)
+    dims = reader.dims(topics.MODAL_STATE) if base == topics.MODAL_STATE else []
+    status = plant_status(reader)
     # a damaged chunk behind an intact index is found while reading
     problems += [Problem(path, w, False) for w in reader.warnings[seen:]]
     return run_from_recording(path, cfg, tagged, dims, status, reader.truncated, problems,
@@ -210,15 +216,59 @@ def parameter_changes(reader) -> list[dict]:
     return out
 
 
-def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
-                 frf_x: float | None = None, final_dir: str | None = None) -> Analysis:
-    """Analyse every bag; with ``out_dir`` write metrics.md, metrics.json and the figures.
+def is_bag(path: str) -> bool:
+    """A bag directory (metadata.yaml or an .mcap file in it) or an .mcap file."""
+    import os
+    if os.path.isfile(path):
+        return True
+    try:
+        names = os.listdir(path)
+    except OSError:
+        return False
+    return 'metadata.yaml' in names or any(n.endswith('.mcap') for n in names)
 
-    ``frf_x`` is the position (m) of the frequency response, default 0.3 L.
+
+def find_bags(paths: Iterable[str]) -> tuple[list[str], list[Problem]]:
+    """Every bag named by ``paths``: a bag itself, or every bag below a directory that is
+    not one (a study's output, any folder of runs), in name order, without descending into
+    bags or hidden directories (a replacement being staged). A directory that holds no bag
+    is a fatal problem; a path that does not exist stays, for the reader to name."""
+    import os
+    found, problems = [], []
+    for path in paths:
+        path = str(path)
+        if not os.path.isdir(path) or is_bag(path):
+            found.append(path)
+            continue
+        inside = []
+        for root, dirs, _files in os.walk(path):
+            dirs[:] = sorted(d for d in dirs if not d.startswith('.'))
+            for d in list(dirs):
+                sub = os.path.join(root, d)
+                if is_bag(sub):
+                    inside.append(sub)
+                    dirs.remove(d)   # a bag's own directory holds nothing more to find
+        if inside:
+            found += inside
+        else:
+            problems.append(Problem(path, f'{path}: not a bag and holds no bag (no metadata.yaml '
+                                          'or .mcap file in it or below it)', True))
+    return list(dict.fromkeys(found)), problems
+
+
+def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
+                 frf_x: float | None = None, final_dir: str | None = None,
+                 points=None) -> Analysis:
+    """Analyse every bag (a directory that is not a bag: every bag below it, ``find_bags``);
+    with ``out_dir`` write metrics.md, metrics.json and the figures.
+
+    ``frf_x`` is the position (m) of the frequency responses, default 0.3 L; ``points`` the
+    positions (m) of the deflection plots and spectra, default the patch centres and mid-span.
     ``final_dir``: where ``out_dir`` will be put (analysis.write_outputs).
     Never raises for bad bags: they become Problems (see Analysis.fatal).
     """
     result = Analysis()
+    paths, result.problems = find_bags(paths)
     for path in paths:
         path = str(path)
         try:
@@ -231,7 +281,7 @@ def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
     if out_dir is not None:
         final = final_dir or out_dir
         try:
-            write_outputs(result, out_dir, frf_x, final_dir)
+            write_outputs(result, out_dir, frf_x, final_dir, points)
         except OSError as exc:
             result.write_error = f'{final}: cannot write the analysis ({exc.strerror or exc})'
             result.problems.append(Problem(final, result.write_error, True))
