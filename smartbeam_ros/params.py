@@ -302,7 +302,9 @@ def load_param_files(paths: Sequence[str], node_names: Sequence[str] | None = No
 
 
 def parse_override(text: str) -> tuple[str, Any]:
-    """``name:=value`` (as ``-p`` in --ros-args), value parsed as YAML."""
+    """``name:=value`` (as ``-p`` in --ros-args), value parsed as YAML. The name may
+    carry a node prefix, ``node:name`` (as ROS's ``-p node:name:=value``): see
+    :func:`split_node_name`."""
     if ':=' not in text:
         raise ConfigError(f'override {text!r} is invalid; allowed: name:=value')
     name, raw = text.split(':=', 1)
@@ -311,6 +313,26 @@ def parse_override(text: str) -> tuple[str, Any]:
     except yaml.YAMLError:
         raise ConfigError(f'override {text!r}: value is not valid YAML') from None
     return name.strip(), value
+
+
+def split_node_name(name: str) -> tuple[str | None, str]:
+    """``(node, name)`` of an override name: ``controller_node:piezo.d31`` gives
+    ``('controller_node', 'piezo.d31')`` (a leading ``/`` on the node is dropped, as
+    rcl does); a name without a prefix gives ``(None, name)``."""
+    node, sep, rest = name.rpartition(':')
+    if not sep:
+        return None, name
+    return node.strip().lstrip('/'), rest.strip()
+
+
+def expand_scalar(spec: ParamSpec, value: Any) -> Any:
+    """A single value given for an array parameter is that parameter's one-element
+    list (for a per-mode array: the same value for every mode), so ``-p psmc.u:=0.5``
+    means ``psmc.u:=[0.5]``. Anything else is returned unchanged."""
+    if spec.kind.endswith('_array') and not isinstance(value, (list, tuple, Mapping)) \
+            and value is not None:
+        return [value]
+    return value
 
 
 def per_mode(values: Sequence[float], n: int, name: str) -> list[float]:

@@ -22,7 +22,8 @@ import yaml
 from . import __version__
 from .locations import preset_file, preset_names
 from .node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, known_names, run_nodes
-from .params import ConfigError, load_param_file, load_param_files, resolve, yaml_load
+from .params import (ConfigError, expand_scalar, load_param_file, load_param_files, resolve,
+                     split_node_name, yaml_load)
 
 CONTROLLER_PRESET_PREFIX = 'controller_'
 DISTURBANCE_PRESET_PREFIX = 'disturbance_'
@@ -140,6 +141,21 @@ class RunConfig:
             doc[node] = {'ros__parameters': unflatten(merged)}
         return doc
 
+    def with_overrides(self, overrides: dict[str, Any], presets: dict | None = None) -> 'RunConfig':
+        """A copy with ``overrides`` applied as ``-p`` applies them (the last level of
+        precedence, :func:`override_targets`): equal to :func:`build_run_config` with
+        the same options, files and these overrides added, without reading the files
+        again. ``presets`` (:func:`disturbance_presets`) names the disturbance when an
+        override changes it."""
+        targets = override_targets(overrides)
+        views = {node: dict(view) for node, view in self.views.items()}
+        apply_overrides(views, targets)
+        name = self.disturbance
+        if any(node == DISTURBANCE_NODE for node, _, _ in targets):
+            name = _preset_name(views[DISTURBANCE_NODE],
+                                presets if presets is not None else disturbance_presets())
+        return _config(views, name, self.param_files)
+
     def write_node_params(self, path: str, extra: dict[str, dict[str, Any]] | None = None) -> str:
         with open(path, 'w', encoding='utf-8') as f:
             yaml.dump(self.node_param_document(extra), f, Dumper=_NoAliasDumper, sort_keys=True)
@@ -165,7 +181,7 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
     if controller is not None and controller not in CONTROLLER_TYPES:
         raise ConfigError(f'controller {controller!r} is invalid; allowed: one of '
                           + ', '.join(CONTROLLER_TYPES))
-    cli: dict[str, Any] = dict(overrides or {})
+    cli: dict[str, Any] = {}
     if controller is not None:
         cli['controller_type'] = controller
     if sample_rate is not None:
@@ -174,9 +190,9 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
         cli['duration'] = duration
     if mode is not None:
         cli['mode'] = mode
-    for name in cli:
-        if name not in known:
-            raise ConfigError(f'unknown parameter {name}')
+    # -p values are checked before any file is read; an explicit option (--controller, --rate,
+    # ...) wins over a -p of the same parameter.
+    targets = [t for t in override_targets(overrides, specs) if t[1] not in cli]
 
     views: dict[str, dict[str, Any]] = {}
     for node, table in specs.items():
@@ -195,18 +211,63 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
         base.update({k: v for k, v in cli.items() if k in table})
         source = ', '.join(files) if files else ''
         views[node] = resolve(table, base, source=source)
+    apply_overrides(views, targets, specs)
+    dist_name = disturbance
+    if dist_name is None or any(node == DISTURBANCE_NODE for node, _, _ in targets):
+        dist_name = _preset_name(views[DISTURBANCE_NODE], presets)
+    return _config(views, dist_name, files)
 
+
+def _config(views: dict[str, dict[str, Any]], dist_name: str, files: Sequence[str]) -> RunConfig:
     plant = views[PLANT_NODE]
     ctrl = views[CONTROLLER_NODE]
     if ctrl['sample_rate'] != plant['sample_rate']:
         raise ConfigError(f'parameter sample_rate differs between plant_node ({plant["sample_rate"]:g}) '
                           f'and controller_node ({ctrl["sample_rate"]:g}); allowed: the same rate')
-    dist_name = disturbance
-    if dist_name is None:
-        dist_name = _preset_name(views[DISTURBANCE_NODE], presets)
     return RunConfig(controller=ctrl['controller_type'], disturbance=dist_name, mode=plant['mode'],
                      sample_rate=plant['sample_rate'], duration=plant['duration'], views=views,
-                     param_files=files)
+                     param_files=list(files))
+
+
+def override_targets(overrides: dict[str, Any] | None,
+                     specs: dict[str, dict[str, Any]] | None = None) -> list[tuple[str, str, Any]]:
+    """``(node, name, value)`` for each ``-p`` override, checked and validated.
+
+    A plain name applies to every node of the run that declares it (as ``-p`` after
+    ``--ros-args`` of every node); ``node:name`` to that node only (ROS's
+    ``-p node:name:=value``), e.g. ``controller_node:piezo.d31`` for a model error
+    the plant does not have. A single value for an array parameter is its
+    one-element list (:func:`params.expand_scalar`: every mode). Raises ConfigError
+    naming the override and what is allowed.
+    """
+    specs = specs or run_nodes()
+    out = []
+    for key, value in (overrides or {}).items():
+        node, name = split_node_name(str(key))
+        if node is not None:
+            if node not in specs:
+                raise ConfigError(f'-p {key}: node {node!r} is not a node of a run; allowed: '
+                                  + ', '.join(specs) + ' (node:name), or a name for every node')
+            if name not in specs[node]:
+                owners = [n for n, table in specs.items() if name in table]
+                also = f' (it is a parameter of {", ".join(owners)})' if owners else ''
+                raise ConfigError(f'-p {key}: {node} has no parameter {name}{also}; allowed: the '
+                                  f'parameters of {node}')
+            nodes = [node]
+        else:
+            nodes = [n for n, table in specs.items() if name in table]
+            if not nodes:
+                raise ConfigError(f'unknown parameter {name}')
+        for n in nodes:
+            spec = specs[n][name]
+            out.append((n, name, spec.validate(expand_scalar(spec, value), f'-p {key}')))
+    return out
+
+
+def apply_overrides(views: dict[str, dict[str, Any]], targets, specs=None) -> None:
+    """Put validated ``override_targets`` into ``views`` (in place)."""
+    for node, name, value in targets:
+        views[node][name] = copy.deepcopy(value)
 
 
 def _preset_name(dist_view: dict[str, Any], presets: dict[str, dict[str, Any]]) -> str:

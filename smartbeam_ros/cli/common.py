@@ -28,7 +28,10 @@ def add_run_arguments(p, with_mode: bool = False) -> None:
     p.add_argument('--params-file', action='append', default=[], dest='params_files', metavar='F',
                    help='ROS 2 parameter file (repeatable; later files win)')
     p.add_argument('-p', '--param', action='append', default=[], dest='overrides',
-                   metavar='NAME:=VALUE', help='override a parameter for every node that has it')
+                   metavar='NAME:=VALUE',
+                   help='override a parameter for every node that has it (NODE:NAME:=VALUE for '
+                        'one node, e.g. controller_node:piezo.d31; a single value for a per-mode '
+                        'list sets every mode)')
     p.add_argument('--allow-unstable', action='store_true',
                    help='run even when the sampled PD/PSMC loop is unstable (spectral radius >= 1)')
 

@@ -6,7 +6,8 @@ The parameter files are ROS 2 files, the same ones the nodes read
 (``/**: {ros__parameters: {beam: {...}, piezo: {...}, load: {...}}}``); each
 file contributes its ``/**`` section, then the section of ``--node`` (default
 ``plant_node``, the node that owns the model). Later files and then ``-p``
-overrides win.
+overrides win (``-p node:name:=value`` only when ``node`` is ``--node``; a single value
+for an array parameter is its one-element list).
 
 Validation: every key in the model namespaces ``beam.*``, ``piezo.*`` and
 ``load.*`` is checked strictly against ``model.MODEL_PARAMS``, name and value
@@ -28,7 +29,7 @@ import numpy as np
 
 from ..formatting import dump_json, number
 from ..model import MODEL_PARAMS, BeamModel
-from ..params import ConfigError, load_param_file, parse_override
+from ..params import ConfigError, expand_scalar, load_param_file, parse_override, split_node_name
 
 MODEL_NAMESPACES = tuple(sorted({name.split('.', 1)[0] for name in MODEL_PARAMS}))
 DEFAULT_NODE = 'plant_node'
@@ -92,8 +93,12 @@ def load_model_params(files, overrides, node: str = DEFAULT_NODE) -> dict:
             values[name] = MODEL_PARAMS[name].validate(value, path)
     for text in overrides or ():
         name, value = parse_override(text)
+        target, name = split_node_name(name)
+        if target is not None and target != node:
+            continue   # -p other_node:name:=value is for another node's model
         _check_known(name, f'-p {text}')
-        values[name] = MODEL_PARAMS[name].validate(value, f'-p {name}')
+        spec = MODEL_PARAMS[name]
+        values[name] = spec.validate(expand_scalar(spec, value), f'-p {name}')
     return values
 
 
