@@ -117,6 +117,25 @@ def simulate_config(cfg: RunConfig, events: dict | None = None):
     return result, result.metrics()
 
 
+def simulate_batch(cfgs, output: str = 'metrics', diagnostics: bool = False,
+                   chunk_size: int = 1024):
+    """Many RunConfigs in-process at once with the batched engine (``batch.simulate_batch``):
+    per run the records, metrics and divergence message :func:`simulate_config` gives,
+    bit for bit. The runs must share rate and duration."""
+    from .batch import simulate_batch as run_batch
+    cfgs = list(cfgs)
+    if not cfgs:
+        raise ConfigError('no runs to simulate; allowed: at least one run')
+    rate, duration = cfgs[0].sample_rate, cfgs[0].duration
+    for i, c in enumerate(cfgs):
+        if c.sample_rate != rate or c.duration != duration:
+            raise ConfigError(f'run {i}: rate {c.sample_rate:g} Hz, duration {c.duration:g} s differ '
+                              f'from run 0 ({rate:g} Hz, {duration:g} s); allowed: one rate and '
+                              'duration for a batch')
+    return run_batch(cfgs, rate, duration, output=output, diagnostics=diagnostics,
+                     chunk_size=chunk_size)
+
+
 def run_in_process(cfg: RunConfig, out: str | None = None, source: str = 'simulate') -> ExperimentResult:
     """The in-process loop; with ``out`` (a prepared path) the run is recorded as a bag."""
     t0 = time.monotonic()

@@ -114,6 +114,29 @@ def per_channel(values, n: int, name: str) -> np.ndarray:
     return np.array(values, dtype=float)
 
 
+class PlantIO:
+    """The numbers of the plant's input and output stages (PLANT_IO_PARAMS) for a
+    plant with ``n_actuators`` and ``n_sensors`` at sample period T: one definition
+    for DiscretePlant and the batched engine (batch.py)."""
+
+    def __init__(self, io_params, n_actuators: int, n_sensors: int, T: float, source: str = ''):
+        p = resolve(PLANT_IO_PARAMS, io_params, source=source, strict=False)
+        self.params = p
+        self.voltage_limit = float(p['amplifier.voltage_limit'])
+        self.slew_step = float(p['amplifier.slew_rate']) * T
+        self.actuator_gain = 1.0 + per_channel(p['actuator.gain_error'], n_actuators, 'actuator.gain_error')
+        self.sensor_gain = 1.0 + per_channel(p['sensor.gain_error'], n_sensors, 'sensor.gain_error')
+        self.noise_std = float(p['sensor.noise_std'])
+        self.noise_seed = int(p['sensor.noise_seed'])
+        self.max_deflection = float(p['safety.max_deflection'])
+
+
+def mode_shape_maxima(model) -> np.ndarray:
+    """max_x |phi_i(x)| per mode, on a grid fine enough for 40 modes."""
+    xs = np.linspace(0.0, model.length, 2001)
+    return np.abs(model.mode_shape(xs)).max(axis=1)
+
+
 class DiscretePlant:
     """The plant's side of the loop, shared by simulate() and plant_node so both
     compute bit-identical states: x = [q; qdot], exact ZOH step, the amplifier
@@ -127,18 +150,16 @@ class DiscretePlant:
         self.Bv = np.ascontiguousarray(Bd[:, :self.Na])
         self.bh = np.ascontiguousarray(Bd[:, self.Na])
         self.alpha = model.alpha
-        p = resolve(PLANT_IO_PARAMS, io_params, source=source, strict=False)
-        self.io = p
-        self.voltage_limit = float(p['amplifier.voltage_limit'])
-        self.slew_step = float(p['amplifier.slew_rate']) * self.T
-        self.actuator_gain = 1.0 + per_channel(p['actuator.gain_error'], self.Na, 'actuator.gain_error')
-        self.sensor_gain = 1.0 + per_channel(p['sensor.gain_error'], self.Ns, 'sensor.gain_error')
-        self.noise_std = float(p['sensor.noise_std'])
-        self.noise_seed = int(p['sensor.noise_seed'])
-        self.max_deflection = float(p['safety.max_deflection'])
-        # max_x |phi_i(x)| per mode, on a grid fine enough for 40 modes
-        xs = np.linspace(0.0, model.length, 2001)
-        self.phi_max = np.abs(model.mode_shape(xs)).max(axis=1)
+        io = PlantIO(io_params, self.Na, self.Ns, self.T, source)
+        self.io = io.params
+        self.voltage_limit = io.voltage_limit
+        self.slew_step = io.slew_step
+        self.actuator_gain = io.actuator_gain
+        self.sensor_gain = io.sensor_gain
+        self.noise_std = io.noise_std
+        self.noise_seed = io.noise_seed
+        self.max_deflection = io.max_deflection
+        self.phi_max = mode_shape_maxima(model)
         self.reset()
 
     def reset(self) -> None:
@@ -210,6 +231,16 @@ def _check_positive(name: str, value) -> float:
     return float(value)
 
 
+def check_structure(plant, controller) -> None:
+    """The controller reads every sensor and drives every actuator of the plant: the same
+    numbers of patches in both models (ConfigError otherwise)."""
+    if controller.n_sensors != plant.n_sensors or controller.n_actuators != plant.n_actuators:
+        raise ConfigError(f'the controller model has {controller.n_sensors} sensor(s) and '
+                          f'{controller.n_actuators} actuator(s), the plant {plant.n_sensors} and '
+                          f'{plant.n_actuators}; allowed: the same patches in both models '
+                          '(piezo.centers, piezo.roles)')
+
+
 def simulate(plant, controller, disturbance, rate: float, duration: float,
              events: dict | None = None, plant_io: dict | None = None) -> SimResult:
     """Run the closed loop (module docstring) for round(duration * rate) samples.
@@ -232,6 +263,7 @@ def simulate(plant, controller, disturbance, rate: float, duration: float,
         raise ConfigError(f'rate = {rate:g} Hz does not match the controller sample period '
                           f'{controller.sample_period!r} s; allowed: rate = 1 / sample period')
     N, Na, Ns = plant.n_modes, plant.n_actuators, plant.n_sensors
+    check_structure(plant, controller)
     stepper = DiscretePlant(plant, rate, plant_io, source='plant_node')
     events = dict(events or {})
     t_ns = np.array([sample_time_ns(k, rate) for k in range(K)], dtype=np.int64)
