@@ -59,11 +59,11 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .controllers import CONTROLLER_PARAMS, AACompensator, PSMCLaw, _Config
-from .disturbance import EDGE_TOLERANCE_S, Disturbance
+from .disturbance import DISTURBANCE_PARAMS, EDGE_TOLERANCE_S, Disturbance
 from .metrics import _TIME_TOL, SETTLING_BAND, STEADY_STATE_PERIODS, settling_window
 from .model import MODEL_PARAMS, BeamModel
 from .params import ConfigError, resolve
-from .simulation import (DiscretePlant, PlantIO, SimResult, _check_positive, check_structure,
+from .simulation import (PLANT_IO_PARAMS, DiscretePlant, PlantIO, SimResult, _check_positive, check_structure,
                          sample_time_ns)
 from .topics import DIAGNOSTIC_ROWS
 
@@ -137,36 +137,58 @@ def disturbance_values(dist: Disturbance, t: np.ndarray) -> np.ndarray:
 
 
 # ------------------------------------------------------------ preparation
+def view_key(view: Mapping[str, Any], table) -> tuple:
+    """The hashable part of ``view`` that ``table`` reads (a cache key)."""
+    return _freeze({k: v for k, v in view.items() if k in table})
+
+
 class _Cache:
-    """Models and their derived matrices, built once per distinct parameter set."""
+    """Everything derived from a view (models, their matrices, the plant's stages, the
+    controller's numbers, disturbance tables), built once per distinct parameter set.
+    Keys are the views' own values, so a view is validated once."""
 
     def __init__(self, rate: float, t: np.ndarray):
-        self.rate, self.t = rate, t
+        self.rate, self.t, self.T = rate, t, 1.0 / rate
         self.plants: dict = {}
         self.ctrls: dict = {}
+        self.ios: dict = {}
+        self.cfgs: dict = {}
         self.dists: dict = {}
 
     def plant(self, params):
-        p = resolve(MODEL_PARAMS, params, source=PLANT_NODE, strict=False)
-        key = _freeze(p)
+        key = view_key(params, MODEL_PARAMS)
         if key not in self.plants:
+            p = resolve(MODEL_PARAMS, params, source=PLANT_NODE, strict=False)
             model = BeamModel(p, source=PLANT_NODE)
             self.plants[key] = (model, DiscretePlant(model, self.rate))
         return key, self.plants[key]
 
+    def io(self, params, model, dp):
+        key = (model.n_actuators, model.n_sensors, view_key(params, PLANT_IO_PARAMS))
+        if key not in self.ios:
+            self.ios[key] = PlantIO(params, model.n_actuators, model.n_sensors, dp.T, source=PLANT_NODE)
+        return self.ios[key]
+
     def ctrl(self, params):
-        p = resolve(MODEL_PARAMS, params, source='controller_node', strict=False)
-        key = _freeze(p)
+        key = view_key(params, MODEL_PARAMS)
         if key not in self.ctrls:
+            p = resolve(MODEL_PARAMS, params, source='controller_node', strict=False)
             model = BeamModel(p, source='controller_node')
             # ModalController's own arrays
             self.ctrls[key] = (model, np.linalg.pinv(model.alpha), np.linalg.pinv(model.mu))
         return key, self.ctrls[key]
 
+    def cfg(self, params, n_modes: int):
+        key = (n_modes, view_key(params, CONTROLLER_PARAMS))
+        if key not in self.cfgs:
+            cp = resolve(CONTROLLER_PARAMS, params, strict=False)
+            self.cfgs[key] = _Config(cp, n_modes, self.T)
+        return self.cfgs[key]
+
     def dist(self, params):
-        d = Disturbance(params)
-        key = _freeze(d.params)
+        key = view_key(params, DISTURBANCE_PARAMS)
         if key not in self.dists:
+            d = Disturbance(params)
             self.dists[key] = (d, disturbance_values(d, self.t))
         return key, self.dists[key]
 
@@ -192,10 +214,9 @@ class _Prep:
 def _prepare(i: int, point: Point, cache: _Cache, T: float) -> _Prep:
     try:
         pkey, (model, dp) = cache.plant(point.plant)
-        io = PlantIO(point.plant, model.n_actuators, model.n_sensors, dp.T, source=PLANT_NODE)
+        io = cache.io(point.plant, model, dp)
         ckey, (cmodel, pa, pm) = cache.ctrl(point.controller)
-        cp = resolve(CONTROLLER_PARAMS, point.controller, strict=False)
-        cfg = _Config(cp, cmodel.n_modes, T)
+        cfg = cache.cfg(point.controller, cmodel.n_modes)
         check_structure(model, cmodel)
         _, (dist, h) = cache.dist(point.disturbance)
     except ConfigError as exc:

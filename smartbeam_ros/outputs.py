@@ -4,6 +4,9 @@ One policy for every directory the project writes (a bag, a study, an
 analysis, a sweep), in :class:`OutputDir`:
 
 - a new path, or an empty existing directory, is used as if new;
+- ``resume``: an existing output of the same kind whose marker carries the same
+  extra lines (a sweep's ``sweep_hash``) is continued in place (what it holds
+  stays); anything else is refused, untouched;
 - an existing output is refused unless the user asked to replace it
   (``--overwrite``), and even then only a directory this project wrote as
   the same kind of output is replaced: it carries the marker file
@@ -94,18 +97,32 @@ def _check_kind(kind: str) -> None:
         raise ValueError(f'output kind {kind!r} is unknown; allowed: ' + ', '.join(KINDS))
 
 
-def marker_text(kind: str) -> str:
-    """The marker file's content: YAML, one ``key: value`` per line."""
+def marker_text(kind: str, extra: dict | None = None) -> str:
+    """The marker file's content: YAML, one ``key: value`` per line; ``extra`` adds
+    plain ``key: value`` lines (a sweep's ``sweep_hash``)."""
     _check_kind(kind)
     created = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
+    lines = ''.join(f'{k}: {v}\n' for k, v in (extra or {}).items())
     return (f'# written by smartbeam_ros: --overwrite replaces this directory only as a {kind} output\n'
-            f'kind: {kind}\npackage: smartbeam_ros\nversion: {__version__}\ncreated: {created}\n')
+            f'kind: {kind}\npackage: smartbeam_ros\nversion: {__version__}\ncreated: {created}\n'
+            + lines)
 
 
-def write_marker(directory: str, kind: str) -> None:
+def write_marker(directory: str, kind: str, extra: dict | None = None) -> None:
     """Mark ``directory`` as a project output of ``kind``."""
     with open(os.path.join(directory, MARKER), 'w', encoding='utf-8') as f:
-        f.write(marker_text(kind))
+        f.write(marker_text(kind, extra))
+
+
+def marker_fields(path: str) -> dict:
+    """The ``key: value`` lines of the marker in directory ``path`` ({} when none)."""
+    text = _read_regular(os.path.join(path, MARKER))
+    out = {}
+    for line in (text or '').splitlines():
+        key, sep, value = line.partition(':')
+        if sep and not key.startswith('#'):
+            out[key.strip()] = value.strip()
+    return out
 
 
 def _read_regular(path: str) -> str | None:
@@ -168,13 +185,20 @@ class OutputDir:
     """
 
     def __init__(self, path: str, kind: str, overwrite: bool = False, *, create: bool = True,
-                 option: str = '--overwrite'):
+                 option: str = '--overwrite', marker: dict | None = None, resume: bool = False):
         _check_kind(kind)
         self.path = os.path.abspath(path)
         self.kind = kind
         self.overwrite = bool(overwrite)
         self.create = create
         self.option = option
+        # ``marker``: extra marker lines; with ``resume`` an existing output is continued in
+        # place, but only one of this kind whose marker carries these same lines.
+        self.marker = dict(marker or {})
+        self.resume = bool(resume)
+        if self.resume and (self.overwrite or not self.create):
+            raise ValueError('OutputDir: resume continues a directory in place; not with '
+                             'overwrite or create=False')
         self.work: str | None = None      # where to write
         self.staging: str | None = None   # the staging directory, when not writing in place
         self.existing: str | None = None  # 'empty' or 'output' when path existed
@@ -206,6 +230,9 @@ class OutputDir:
             if not entries:
                 self.existing = 'empty'
                 return
+        if self.resume:
+            self._check_resume()
+            return
         if not self.overwrite:
             raise ConfigError(f'output {p} already exists; {self._allowed()}')
         if os.path.islink(p):
@@ -220,6 +247,26 @@ class OutputDir:
             what = (f'is not marked as a smartbeam output (no {MARKER})' if kind is None
                     else f'is a smartbeam {kind} output, not {_a(self.kind)} output')
         raise ConfigError(f'output {p} {what}; not replacing it; {self._allowed()}')
+
+    def _check_resume(self) -> None:
+        """An existing output may be continued only if it is this kind, marked with the
+        same ``marker`` lines (a sweep's hash): anything else is refused, untouched."""
+        p = self.path
+        allowed = (f'allowed: an output of the same {self.kind} (its {MARKER} names it), '
+                   'or a new path')
+        if os.path.islink(p) or not os.path.isdir(p):
+            raise ConfigError(f'output {p} is not a directory; cannot resume it; {allowed}')
+        kind = output_kind(p)
+        if kind != self.kind:
+            what = (f'is not marked as a smartbeam output (no {MARKER})' if kind is None
+                    else f'is a smartbeam {kind} output, not {_a(self.kind)} output')
+            raise ConfigError(f'output {p} {what}; cannot resume it; {allowed}')
+        fields = marker_fields(p)
+        for key, value in self.marker.items():
+            if fields.get(key) != str(value):
+                raise ConfigError(f'output {p} holds another {self.kind} ({key} {fields.get(key)}, '
+                                  f'this one {value}); not resuming it; {allowed}')
+        self.existing = 'resume'
 
     def open(self) -> 'OutputDir':
         """Check the path (ConfigError when refused) and prepare ``work``."""
@@ -241,14 +288,16 @@ class OutputDir:
                 self.work = os.path.join(self.staging, os.path.basename(p))
                 if self.create:
                     os.mkdir(self.work)
-                    write_marker(self.work, self.kind)
+                    write_marker(self.work, self.kind, self.marker)
+            elif self.existing == 'resume':
+                self.work = p
             else:
                 self.work = p
                 if self.existing is None:
                     os.mkdir(p)
                     made.append(p)
                 if self.create:
-                    write_marker(p, self.kind)
+                    write_marker(p, self.kind, self.marker)
                 elif made:
                     os.rmdir(p)   # only proved that the writer can create it
                     made.pop()
@@ -279,7 +328,7 @@ class OutputDir:
         old = None
         try:
             if not os.path.isfile(os.path.join(self.work, MARKER)):
-                write_marker(self.work, self.kind)
+                write_marker(self.work, self.kind, self.marker)
             if self.staging:
                 if self.existing == 'output':
                     old = os.path.join(self.staging, os.path.basename(p) + '.replaced')
@@ -312,6 +361,8 @@ class OutputDir:
         self.state = 'abandoned'
         if self.work and os.path.lexists(self.work):
             self.note = f'the partial {self.kind} is kept in {self.work}'
+            if self.existing == 'resume' or (self.kind == 'sweep' and not self.staging):
+                self.note += ' (continue it with --resume)'
             if self.staging:
                 self.note += f'; {self.path} is unchanged'
         elif self.staging:

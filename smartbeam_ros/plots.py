@@ -11,6 +11,7 @@ backend is selected globally and nothing depends on a display.
 """
 from __future__ import annotations
 
+import math
 from typing import Sequence
 
 import numpy as np
@@ -121,4 +122,98 @@ def mode_shapes_figure(model, path: str, n_shapes: int | None = None) -> str:
     ax.set_title(f'First mode shapes ({model.bc.replace("_", " ")})')
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize='small')
+    return _save(fig, path)
+
+
+def _ticks(values, n_max: int = 10):
+    step = max(1, int(math.ceil(len(values) / n_max)))
+    idx = list(range(0, len(values), step))
+    return idx, [f'{v:.3g}' if isinstance(v, float) else str(v) for v in (values[i] for i in idx)]
+
+
+def ratio_map_figure(path: str, panels: Sequence[dict], x_name: str, y_name: str | None,
+                     x_values: Sequence, y_values: Sequence | None, title: str,
+                     scattered: bool = False, better: float = 0.95, log_x: bool = False,
+                     log_y: bool = False) -> str:
+    """Maps of a ratio (1: equal, below: better) over one or two sweep axes.
+
+    ``panels``: one dict per panel with ``title``, ``x``, ``y`` (None for one axis) and
+    ``ratio`` (None where not compared), one entry per point. Two axes: a heat map on
+    the grid's cells (log2 of the ratio, blue below 1, red above), a black dot where the
+    ratio is at most ``better``, a grey cross where there is none; ``scattered`` (random
+    points): the same as a scatter plot. One axis: the ratio against the axis, the
+    better points filled.
+    """
+    from matplotlib.colors import TwoSlopeNorm
+    n = len(panels)
+    cols = min(n, 4)
+    rows = int(math.ceil(n / cols))
+    fig = Figure(figsize=(4.6 * cols + 1.2, 3.8 * rows + 0.6), layout='constrained')
+    allr = [r for p in panels for r in p['ratio'] if r is not None and r > 0]
+    span = max([abs(math.log2(r)) for r in allr] + [0.05])
+    norm = TwoSlopeNorm(vmin=-span, vcenter=0.0, vmax=span)
+    mappable = None
+    for k, p in enumerate(panels):
+        ax = fig.add_subplot(rows, cols, k + 1)
+        r = [None if v is None or v <= 0 else v for v in p['ratio']]
+        if y_name is None:
+            xs = np.array(p['x'], dtype=float)
+            ys = np.array([np.nan if v is None else v for v in r])
+            order = np.argsort(xs)
+            ax.plot(xs[order], ys[order], '-', color='0.4', lw=1)
+            good = ys <= better
+            ax.plot(xs[good], ys[good], 'o', color='tab:blue', label=f'<= {better:g} (better)')
+            ax.plot(xs[~good], ys[~good], 'o', mfc='none', color='tab:red')
+            ax.axhline(1.0, color='k', lw=0.8)
+            ax.axhspan(min(np.nanmin(ys) if np.isfinite(ys).any() else better, better) * 0.98, better,
+                       color='tab:blue', alpha=0.08)
+            if log_x:
+                ax.set_xscale('log')
+            ax.set_xlabel(x_name)
+            ax.set_ylabel('ratio PSMC+AAC / PD')
+            ax.legend(fontsize=7, loc='best')
+        elif scattered:
+            xs, ys = np.array(p['x'], dtype=float), np.array(p['y'], dtype=float)
+            c = np.array([np.nan if v is None else math.log2(v) for v in r])
+            ok = np.isfinite(c)
+            mappable = ax.scatter(xs[ok], ys[ok], c=c[ok], cmap='RdBu_r', norm=norm, s=18)
+            good = ok & (np.nan_to_num(c, nan=1e9) <= math.log2(better))
+            ax.scatter(xs[good], ys[good], s=4, color='k')
+            ax.scatter(xs[~ok], ys[~ok], marker='x', color='0.5', s=14)
+            if log_x:
+                ax.set_xscale('log')
+            if log_y:
+                ax.set_yscale('log')
+            ax.set_xlabel(x_name)
+            ax.set_ylabel(y_name)
+        else:
+            xi = {v: i for i, v in enumerate(x_values)}
+            yi = {v: i for i, v in enumerate(y_values)}
+            grid = np.full((len(y_values), len(x_values)), np.nan)
+            for xv, yv, v in zip(p['x'], p['y'], r):
+                if v is not None:
+                    grid[yi[yv], xi[xv]] = math.log2(v)
+            mappable = ax.pcolormesh(np.arange(len(x_values) + 1) - 0.5, np.arange(len(y_values) + 1) - 0.5,
+                                     np.ma.masked_invalid(grid), cmap='RdBu_r', norm=norm, shading='flat')
+            gy, gx = np.nonzero(np.nan_to_num(grid, nan=1e9) <= math.log2(better))
+            ax.plot(gx, gy, '.', color='k', ms=3)
+            ny, nx = np.nonzero(np.isnan(grid))
+            ax.plot(nx, ny, 'x', color='0.5', ms=4)
+            xt, xl = _ticks(list(x_values))
+            yt, yl = _ticks(list(y_values))
+            ax.set_xticks(xt)
+            ax.set_xticklabels(xl, rotation=45, fontsize=7)
+            ax.set_yticks(yt)
+            ax.set_yticklabels(yl, fontsize=7)
+            ax.set_xlabel(x_name)
+            ax.set_ylabel(y_name)
+        if p.get('title'):
+            ax.set_title(p['title'], fontsize=8)
+    if mappable is not None:
+        cb = fig.colorbar(mappable, ax=fig.axes, shrink=0.85)
+        ticks = np.linspace(-span, span, 5)
+        cb.set_ticks(ticks)
+        cb.set_ticklabels([f'{2 ** t:.3g}' for t in ticks])
+        cb.set_label('ratio PSMC+AAC / PD (log scale)')
+    fig.suptitle(title, fontsize=10)
     return _save(fig, path)

@@ -19,7 +19,7 @@ from ..outputs import OutputError, os_error_line
 from ..params import ConfigError
 
 # One module per command, each with register(subparsers), in help order.
-SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'replay',
+SUBCOMMAND_MODULES = ('model', 'simulate', 'analyze', 'run', 'bench', 'study', 'sweep', 'replay',
                       'reindex', 'estop', 'conformance', 'param')
 
 
