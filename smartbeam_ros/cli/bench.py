@@ -9,11 +9,16 @@ def register(subparsers):
         'bench', help='measure graph throughput and real-time latency',
         description='Measure, in one run: the bare rclpy ping-pong between two processes (the '
                     'transport baseline), lockstep throughput of the full graph with recording, '
-                    'and real-time mode at 1 kHz and 2 kHz.')
+                    'real-time mode at 1 kHz and 2 kHz, and the batched in-process engine of '
+                    'smartbeam sweep (serial and on a Dask LocalCluster of 2 workers).')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--lockstep-steps', type=int, default=20000, metavar='N')
     p.add_argument('--realtime-seconds', type=float, default=20.0, metavar='S')
     p.add_argument('--domain-id', type=int, default=None, metavar='N')
+    p.add_argument('--batch-only', action='store_true',
+                   help='only the batched engine (key batch): no graph runs')
+    p.add_argument('--batch-runs', type=int, default=2000, metavar='N',
+                   help='runs per controller for the batched engine (default 2000)')
     p.set_defaults(handler=_run)
     return p
 
@@ -25,6 +30,9 @@ def _run(args) -> int:
         raise ConfigError(f'--lockstep-steps {args.lockstep_steps} is invalid; allowed: >= 100')
     if not args.realtime_seconds > 0:
         raise ConfigError(f'--realtime-seconds {args.realtime_seconds!r} is invalid; allowed: > 0')
-    r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id)
+    if args.batch_runs < 10:
+        raise ConfigError(f'--batch-runs {args.batch_runs} is invalid; allowed: >= 10')
+    r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id,
+                  graph=not args.batch_only, batch_runs=args.batch_runs)
     print(dump_json(r) if args.json else format_results(r))
     return 0

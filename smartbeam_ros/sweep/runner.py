@@ -50,7 +50,7 @@ def compute_chunk(items) -> dict:
     """One chunk on the batched engine: ``items`` are (run index, RunConfig) pairs of one
     rate and duration. Returns plain data (picklable, JSON-able). Runs on Dask workers."""
     from ..experiment import simulate_batch
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = simulate_batch([cfg for _, cfg in items], output='metrics')
     runs = []
     for j, (index, _) in enumerate(items):
@@ -58,7 +58,8 @@ def compute_chunk(items) -> dict:
         runs.append({'run': index, 'status': 'diverged' if err else 'ok', 'error': err or None,
                      'metrics': res.metrics(j)})
     return {'runs': runs, 'run_steps': len(items) * res.n_steps,
-            'wall_time_s': time.perf_counter() - t0, 'step_time_s': res.step_time_s}
+            'wall_time_s': time.perf_counter() - t0, 'cpu_time_s': time.process_time() - c0,
+            'step_time_s': res.step_time_s}
 
 
 class SerialExecutor:
@@ -108,6 +109,8 @@ class DaskExecutor:
                                   'or local:N') from None
             n = len(self.client.scheduler_info().get('workers', {}))
             self.description = f'Dask scheduler {scheduler}, {n} workers'
+        # Workers import the engine before the clock starts (as the serial path has it loaded).
+        self.client.run(_warm_up)
 
     def imap(self, chunks):
         from distributed import as_completed
@@ -128,6 +131,11 @@ class DaskExecutor:
         finally:
             if self.cluster is not None:
                 self.cluster.close()
+
+
+def _warm_up() -> bool:
+    from .. import experiment, batch  # noqa: F401
+    return True
 
 
 def _workers(spec: str) -> int:
