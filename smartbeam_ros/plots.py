@@ -150,7 +150,8 @@ def ratio_map_figure(path: str, panels: Sequence[dict], x_name: str, y_name: str
     rows = int(math.ceil(n / cols))
     fig = Figure(figsize=(4.6 * cols + 1.2, 3.8 * rows + 0.6), layout='constrained')
     allr = [r for p in panels for r in p['ratio'] if r is not None and r > 0]
-    span = max([abs(math.log2(r)) for r in allr] + [0.05])
+    full = max([abs(math.log2(r)) for r in allr] + [0.05])
+    span = min(full, 3.0)   # colours from 1/8 to 8; beyond that the colour saturates
     norm = TwoSlopeNorm(vmin=-span, vcenter=0.0, vmax=span)
     mappable = None
     for k, p in enumerate(panels):
@@ -210,7 +211,7 @@ def ratio_map_figure(path: str, panels: Sequence[dict], x_name: str, y_name: str
         if p.get('title'):
             ax.set_title(p['title'], fontsize=8)
     if mappable is not None:
-        cb = fig.colorbar(mappable, ax=fig.axes, shrink=0.85)
+        cb = fig.colorbar(mappable, ax=fig.axes, shrink=0.85, extend='both' if full > span else 'neither')
         ticks = np.linspace(-span, span, 5)
         cb.set_ticks(ticks)
         cb.set_ticklabels([f'{2 ** t:.3g}' for t in ticks])

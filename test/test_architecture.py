@@ -18,7 +18,7 @@ PKG = 'smartbeam_ros'
 
 # The numerical core: plain numpy/scipy, no ROS (the issue and docs/architecture.md name them).
 CORE = {'params', 'model', 'controllers', 'disturbance', 'metrics', 'simulation', 'topics',
-        'analysis', 'plots'}
+        'analysis', 'plots', 'batch'}
 # ROS-free support the core and everything above may use.
 ROS_FREE_SUPPORT = {'formatting', 'outputs', 'node_params', 'runconfig', 'locations', 'docs_params',
                     'steps', 'completeness', 'axes'}
@@ -104,6 +104,19 @@ def test_core_and_support_modules_import_no_ros_and_nothing_above_them(name):
         assert support <= allowed, f'core module {name} imports {sorted(support - allowed)}'
 
 
+def test_sweeps_sit_beside_studies_and_below_the_command_line():
+    # sweep/ runs experiments through the application layer, like study/; bench may use its
+    # executors; nothing below them imports either.
+    allowed_users = {'sweep', 'bench', 'cli'}
+    users = {name for name, imp in GRAPH.items()
+             if any(top(m) == 'sweep' for m in project_parts(imp)) and top(name) not in allowed_users}
+    assert not users, users
+    for name, imp in GRAPH.items():
+        if top(name) == 'sweep':
+            bad = {top(m) for m in project_parts(imp)} & {'nodes', 'cli', 'study', 'graph'}
+            assert not bad, (name, bad)
+
+
 def test_nothing_outside_cli_imports_cli():
     bad = {name: sorted(m for m in project_parts(imp) if top(m) == 'cli')
            for name, imp in GRAPH.items() if top(name) != 'cli'}
@@ -135,9 +148,9 @@ def test_the_conformance_check_meets_the_nodes_only_from_outside():
 
 
 def test_only_the_application_layer_orchestrates_runs():
-    # graph.Graph starts node processes and simulation.simulate runs the loop:
-    # only experiment decides what a run is and runs it.
-    for what in (f'{PKG}.graph.Graph', f'{PKG}.simulation.simulate'):
+    # graph.Graph starts node processes, simulation.simulate and batch.simulate_batch run the
+    # loop: only experiment decides what a run is and runs it.
+    for what in (f'{PKG}.graph.Graph', f'{PKG}.simulation.simulate', f'{PKG}.batch.simulate_batch'):
         users = {name for name, imp in GRAPH.items() if what in imp}
         assert users <= {'experiment'}, (what, users)
 

@@ -56,3 +56,50 @@ def test_allow_unstable_runs_with_a_warning_and_valid_json():
     assert p.returncode == 0, p.stderr
     assert 'warning' in p.stderr and 'spectral radius' in p.stderr
     json.loads(p.stdout)
+
+
+def test_a_scalar_sets_every_mode_of_a_per_mode_list_in_every_command():
+    args = ['simulate', '--controller', 'psmc_aac', '--disturbance', 'impulse_10n', '--duration', '1', '--json']
+    scalar = smartbeam(*args, '-p', 'psmc.u:=0.3')
+    listed = smartbeam(*args, '-p', 'psmc.u:=[0.3, 0.3]')
+    default = smartbeam(*args)
+    assert scalar.returncode == listed.returncode == default.returncode == 0, scalar.stderr
+    assert json.loads(scalar.stdout)['metrics'] == json.loads(listed.stdout)['metrics']
+    assert json.loads(scalar.stdout)['metrics'] != json.loads(default.stdout)['metrics']
+    from smartbeam_ros.runconfig import build_run_config
+    cfg = build_run_config('psmc_aac', overrides={'psmc.u': 0.3, 'actuator.gain_error': 0.1,
+                                                  'piezo.roles': 'pair'})
+    assert cfg.controller_params['psmc.u'] == [0.3] and cfg.plant['actuator.gain_error'] == [0.1]
+    assert cfg.plant['piezo.roles'] == cfg.controller_params['piezo.roles'] == ['pair']
+
+
+def test_node_prefix_gives_a_value_to_one_node_only():
+    from smartbeam_ros.runconfig import build_run_config
+    cfg = build_run_config('pd', overrides={'controller_node:piezo.d31': -2.1e-10,
+                                            '/plant_node:sensor.gain_error': [0.2]})
+    assert cfg.controller_params['piezo.d31'] == -2.1e-10 and cfg.plant['piezo.d31'] == -1.9e-10
+    assert cfg.plant['sensor.gain_error'] == [0.2]
+    # the same view reaches the graph's nodes: the parameter file carries it per node
+    doc = cfg.node_param_document()
+    assert doc['controller_node']['ros__parameters']['piezo']['d31'] == -2.1e-10
+    assert doc['plant_node']['ros__parameters']['piezo']['d31'] == -1.9e-10
+    args = ['simulate', '--controller', 'pd', '--disturbance', 'impulse', '--duration', '1', '--json']
+    mismatched = smartbeam(*args, '-p', 'controller_node:piezo.d31:=-2.1e-10')
+    both = smartbeam(*args, '-p', 'piezo.d31:=-2.1e-10')
+    assert mismatched.returncode == both.returncode == 0, mismatched.stderr
+    assert json.loads(mismatched.stdout)['metrics'] != json.loads(both.stdout)['metrics']
+
+
+@pytest.mark.parametrize('override, words', [
+    ('plant_node:psmc.u:=0.5', ['plant_node', 'psmc.u', 'controller_node']),
+    ('robot_node:psmc.u:=0.5', ['robot_node', 'controller_node']),
+    ('psmc.u:=-0.5', ['psmc.u', '-0.5']),
+    ('psmc.u:=abc', ['psmc.u', 'abc']),
+])
+def test_bad_node_prefixes_and_scalars_are_one_line_exit_2(override, words):
+    p = smartbeam('simulate', '--controller', 'psmc_aac', '-p', override)
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and 'Traceback' not in p.stderr
+    for w in words:
+        assert w in lines[0], lines[0]

@@ -218,7 +218,7 @@ def test_verify_reruns_points_through_the_graph_and_they_equal_the_sweep(tmp_pat
     v = json.loads(p.stdout)['verify']
     assert v['ok'] and len(v['runs']) == 2 and len(v['points']) == 1
     for run in v['runs']:
-        assert run['max_abs_q_diff'] == 0.0 and run['samples'] == 300
+        assert run['max_abs_q_diff'] == 0.0 and run['samples'] == 300 and run['metrics_equal']
         assert os.path.isdir(run['bag'])
     assert 'Checked through the ROS 2 graph' in (tmp_path / 'out' / 'report.md').read_text()
 

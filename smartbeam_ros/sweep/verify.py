@@ -86,15 +86,17 @@ def verify_runs(sweep: Sweep, results: list, comparison: dict, k: int, work: str
         same_shape = q_graph.shape == want['q'].shape
         diff = float(np.max(np.abs(q_graph - want['q']))) if same_shape else float('inf')
         metrics_equal = graph_run.metrics == sweep_entry['metrics']
-        ok = same_shape and diff == 0.0
+        ok = same_shape and diff == 0.0 and metrics_equal
         entry.update(ok=ok, max_abs_q_diff=diff, metrics_equal=metrics_equal,
                      samples=int(q_graph.shape[0]))
-        if not ok:
+        if not (same_shape and diff == 0.0):
             errors.append(f'point {run.point} {run.controller}: recorded q differs from the sweep\'s '
                           f'(max |difference| {diff:.3g}, {q_graph.shape} vs {want["q"].shape})')
         if not metrics_equal:
             diffs = [k for k in sweep_entry['metrics'] if graph_run.metrics.get(k) != sweep_entry['metrics'][k]]
             entry['metrics_differ'] = diffs
+            errors.append(f'point {run.point} {run.controller}: the bag\'s metrics differ from the '
+                          f'sweep\'s in {", ".join(diffs)}')
         out_runs.append(entry)
     n_ok = sum(1 for e in out_runs if e.get('ok'))
     good = [e for e in out_runs if e.get('max_abs_q_diff') is not None]
