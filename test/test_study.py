@@ -118,7 +118,7 @@ def _typed_ok(spec, value):
 
 
 @pytest.mark.parametrize('path', sorted(p for p in glob.glob(os.path.join(CONFIG, '*.yaml'))
-                                        if not os.path.basename(p).startswith('study_')))
+                                        if not os.path.basename(p).startswith(('study_', 'sweep_'))))
 def test_every_parameter_file_is_valid_for_ros(path):
     """Known names, doubles written as doubles (rclpy refuses 1 for a double), no empty lists."""
     from smartbeam_ros.node_params import run_nodes

@@ -231,3 +231,14 @@ def test_an_output_that_is_not_a_sweep_is_never_resumed_into(tmp_path):
     with pytest.raises(ConfigError, match='not marked'):
         run_sweep(load_sweep(path), str(mine), resume=True)
     assert os.listdir(mine) == ['data.txt']
+
+
+def test_every_shipped_sweep_loads_and_names_its_file():
+    from smartbeam_ros.sweep import available_sweeps
+    names = available_sweeps()
+    for required in ('u_vs_amplitude', 'voltage_limit_vs_amplitude', 'gain_error_vs_q'):
+        assert required in names
+    for name in names:
+        s = load_sweep(name)
+        assert s.name == name and s.path == os.path.join(CONFIG, f'sweep_{name}.yaml')
+        assert set(s.controllers) == {'pd', 'psmc_aac'} and len(s.runs) == 2 * len(s.points) >= 100
