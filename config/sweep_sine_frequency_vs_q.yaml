@@ -10,7 +10,7 @@ sweep:
   description: >-
     The AAC adaptation gain Q (aac.q, every mode) from 1e-5 to 100 against the
     frequency of a 0.5 N sine from 0.5 Hz to 40 Hz (4 s runs; the first mode
-    is at 12 Hz, the second at 48 Hz), paper gains and U = 1, the 100 V
+    is at 12.4 Hz, the second at 49 Hz), paper gains and U = 1, the 100 V
     amplifier. Ratios below 1: PSMC+AAC better.
   base:
     disturbance: sine

@@ -109,3 +109,33 @@ def preset_file(prefix: str, name: str) -> str:
         raise ConfigError(f'{prefix.rstrip("_")} preset {name!r} is unknown; allowed: one of '
                           + ', '.join(preset_names(prefix)))
     return path
+
+
+def find_definition(prefix: str, kind: str, name_or_path: str) -> str:
+    """A definition file (a study, a sweep) from a name (config/<prefix><name>.yaml) or a
+    path; ConfigError naming the kind and the names there are."""
+    text = str(name_or_path)
+    if os.path.isfile(text):
+        return os.path.abspath(text)
+    names = ', '.join(preset_names(prefix))
+    if os.sep in text or text.endswith(('.yaml', '.yml')):
+        raise ConfigError(f'{kind} file {text} not found; allowed: a {kind} name ({names}) or an '
+                          f'existing {kind} file')
+    path = os.path.join(config_dir(), f'{prefix}{text}.yaml')
+    if os.path.isfile(path):
+        return path
+    raise ConfigError(f'{kind} {text!r} is unknown; allowed: one of {names}, or a {kind} file path')
+
+
+def find_param_file(name: str, dirs, what: str) -> str:
+    """A parameter file named in a definition: an absolute path, or the first of ``dirs``
+    that has it (ConfigError naming ``what`` and where it looked)."""
+    if os.path.isabs(name):
+        if os.path.isfile(name):
+            return name
+        raise ConfigError(f'{what}: parameter file {name} not found')
+    for d in dirs:
+        p = os.path.join(d, name)
+        if os.path.isfile(p):
+            return os.path.abspath(p)
+    raise ConfigError(f'{what}: parameter file {name} not found (looked in {", ".join(dirs)})')

@@ -216,8 +216,14 @@ class OutputDir:
         return (f'allowed: a new path, an empty directory, or {self.option} to replace '
                 f'{_a(self.kind)} output smartbeam wrote (marked by {MARKER})')
 
+    def check(self) -> 'OutputDir':
+        """Refuse now (ConfigError) what :meth:`open` would refuse; touches nothing."""
+        self._check()
+        return self
+
     def _check(self) -> None:
         """Decide new / empty / replace, or refuse (ConfigError); touches nothing."""
+        self.existing = None
         p = self.path
         if not os.path.lexists(p):
             return

@@ -35,7 +35,7 @@ import re
 from dataclasses import dataclass
 from typing import Sequence
 
-from ..locations import config_dir, preset_names
+from ..locations import config_dir, find_definition, find_param_file, preset_names
 from ..outputs import MARKER_NAMES
 from ..params import ConfigError, read_yaml
 from ..runconfig import CONTROLLER_PRESET_PREFIX, DISTURBANCE_PRESET_PREFIX
@@ -66,31 +66,10 @@ def available_presets(kind: str, extra_dirs: Sequence[str] = ()) -> list[str]:
 
 def find_study(name_or_path: str) -> str:
     """A study file from a name (config/study_<name>.yaml) or a path."""
-    text = str(name_or_path)
-    looks_like_path = os.sep in text or text.endswith(('.yaml', '.yml'))
-    if os.path.isfile(text):
-        return os.path.abspath(text)
-    if looks_like_path:
-        raise ConfigError(f'study file {text} not found; allowed: a study name ('
-                          + ', '.join(available_studies()) + ') or an existing study file')
-    path = os.path.join(config_dir(), f'{STUDY_PREFIX}{text}.yaml')
-    if os.path.isfile(path):
-        return path
-    raise ConfigError(f'study {text!r} is unknown; allowed: one of ' + ', '.join(available_studies())
-                      + ', or a study file path')
+    return find_definition(STUDY_PREFIX, 'study', name_or_path)
 
 
-def _find_file(name: str, dirs: Sequence[str], what: str) -> str:
-    if os.path.isabs(name):
-        if os.path.isfile(name):
-            return name
-        raise ConfigError(f'{what}: parameter file {name} not found')
-    for d in dirs:
-        p = os.path.join(d, name)
-        if os.path.isfile(p):
-            return os.path.abspath(p)
-    raise ConfigError(f'{what}: parameter file {name} not found (looked in {", ".join(dirs)})')
-
+_find_file = find_param_file
 
 
 @dataclass

@@ -248,10 +248,10 @@ def run_sweep(sweep: Sweep, out: str, scheduler: str | None = None, resume: bool
         raise ConfigError(f'--chunk-runs {chunk_runs!r} is invalid; allowed: an integer >= 1')
     if isinstance(verify, bool) or not isinstance(verify, int) or verify < 0:
         raise ConfigError(f'--verify {verify!r} is invalid; allowed: an integer >= 0')
+    od = OutputDir(out, 'sweep', overwrite, marker={'sweep_hash': sweep.hash}, resume=resume).check()
     executor = make_executor(scheduler)   # an unreachable scheduler is refused before any output
     try:
-        with OutputDir(out, 'sweep', overwrite, marker={'sweep_hash': sweep.hash},
-                       resume=resume) as od:
+        with od:
             summary = _run(sweep, od, executor, verify, domain_id, chunk_runs, stream, report)
             od.commit()
     finally:

@@ -44,12 +44,13 @@ import json
 import math
 import os
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Any
 
 from .. import __version__
 from ..axes import grid, parse_axes, random_points
 from ..formatting import jsonable
-from ..locations import config_dir, preset_names
+from ..locations import config_dir, find_definition, find_param_file, preset_names
 from ..params import ConfigError, read_yaml
 from ..runconfig import (CONTROLLER_PRESET_PREFIX, DISTURBANCE_PRESET_PREFIX, RunConfig,
                          build_run_config, disturbance_presets, override_targets)
@@ -97,7 +98,7 @@ class Sweep:
     def n_steps(self) -> int:
         return int(round(self.duration * self.rate))
 
-    @property
+    @cached_property
     def hash(self) -> str:
         """What determines the results: the package version, every base run's resolved
         views, the points, rate, duration and whether unstable points run."""
@@ -123,17 +124,7 @@ def available_sweeps() -> list[str]:
 
 def find_sweep(name_or_path: str) -> str:
     """A sweep file from a name (config/sweep_<name>.yaml) or a path."""
-    text = str(name_or_path)
-    if os.path.isfile(text):
-        return os.path.abspath(text)
-    if os.sep in text or text.endswith(('.yaml', '.yml')):
-        raise ConfigError(f'sweep file {text} not found; allowed: a sweep name ('
-                          + ', '.join(available_sweeps()) + ') or an existing sweep file')
-    path = os.path.join(config_dir(), f'{SWEEP_PREFIX}{text}.yaml')
-    if os.path.isfile(path):
-        return path
-    raise ConfigError(f'sweep {text!r} is unknown; allowed: one of ' + ', '.join(available_sweeps())
-                      + ', or a sweep file path')
+    return find_definition(SWEEP_PREFIX, 'sweep', name_or_path)
 
 
 def _unknown(d: dict, allowed, what: str) -> None:
@@ -142,16 +133,7 @@ def _unknown(d: dict, allowed, what: str) -> None:
         raise ConfigError(f'{what}: unknown key {extra[0]!r}; allowed: ' + ', '.join(allowed))
 
 
-def _find_file(name: str, dirs, what: str) -> str:
-    if os.path.isabs(name):
-        if os.path.isfile(name):
-            return name
-        raise ConfigError(f'{what}: parameter file {name} not found')
-    for d in dirs:
-        p = os.path.join(d, name)
-        if os.path.isfile(p):
-            return os.path.abspath(p)
-    raise ConfigError(f'{what}: parameter file {name} not found (looked in {", ".join(dirs)})')
+_find_file = find_param_file
 
 
 def _number(value, what: str, positive: bool = True) -> float:
