@@ -36,7 +36,7 @@ ROSDEP_KEYS = {
     'builtin_interfaces': 'builtin_interfaces', 'lifecycle_msgs': 'lifecycle_msgs',
     'rosidl_runtime_py': 'rosidl_runtime_py', 'rpyutils': 'rpyutils',
     'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'yaml': 'python3-yaml',
-    'matplotlib': 'python3-matplotlib', 'mcap': 'python3-mcap',
+    'matplotlib': 'python3-matplotlib', 'mcap': 'python3-mcap', 'distributed': 'python3-distributed',
 }
 
 
