@@ -73,6 +73,7 @@ class RunConfig:
     duration: float
     views: dict[str, dict[str, Any]]
     param_files: list[str] = field(default_factory=list)
+    events: list = field(default_factory=list)   # events.Change, in sample order
 
     @property
     def plant(self) -> dict[str, Any]:
@@ -127,6 +128,7 @@ class RunConfig:
             'controller_params': copy.deepcopy(self.controller_params),
             'disturbance_params': copy.deepcopy(self.disturbance_params),
             'param_files': list(self.param_files),
+            'events': [c.to_dict() for c in self.events],
         }
 
     def node_param_document(self, extra: dict[str, dict[str, Any]] | None = None) -> dict:
@@ -154,7 +156,12 @@ class RunConfig:
         if any(node == DISTURBANCE_NODE for node, _, _ in targets):
             name = _preset_name(views[DISTURBANCE_NODE],
                                 presets if presets is not None else disturbance_presets())
-        return _config(views, name, self.param_files)
+        # The events again, checked against the new views (one Event per sample).
+        from .events import Event
+        at: dict[int, tuple[float, dict]] = {}
+        for c in self.events:
+            at.setdefault(c.k, (c.at, {}))[1].update(c.changes)
+        return _config(views, name, self.param_files, [Event(t, ch) for t, ch in at.values()])
 
     def write_node_params(self, path: str, extra: dict[str, dict[str, Any]] | None = None) -> str:
         with open(path, 'w', encoding='utf-8') as f:
@@ -165,10 +172,12 @@ class RunConfig:
 def build_run_config(controller: str | None = None, disturbance: str | None = None,
                      sample_rate: float | None = None, duration: float | None = None,
                      mode: str | None = None, param_files: Sequence[str] = (),
-                     overrides: dict[str, Any] | None = None) -> RunConfig:
+                     overrides: dict[str, Any] | None = None,
+                     events: Sequence = ()) -> RunConfig:
     """Resolve every node's view; raise ConfigError on anything invalid.
 
-    ``overrides`` apply to every node that knows the name (like ``-p`` on all).
+    ``overrides`` apply to every node that knows the name (like ``-p`` on all);
+    ``events`` (events.Event) are scheduled and checked against the resolved views.
     """
     from .controllers import CONTROLLER_TYPES
     specs = run_nodes()
@@ -190,6 +199,12 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
         cli['duration'] = duration
     if mode is not None:
         cli['mode'] = mode
+    for name in cli:
+        if name not in known:
+            raise ConfigError(f'unknown parameter {name}')
+        # Named as what it is (an override), not after the parameter files.
+        spec = next(table[name] for table in specs.values() if name in table)
+        cli[name] = spec.validate(cli[name], 'override')
     # -p values are checked before any file is read; an explicit option (--controller, --rate,
     # ...) wins over a -p of the same parameter.
     targets = [t for t in override_targets(overrides, specs) if t[1] not in cli]
@@ -215,18 +230,22 @@ def build_run_config(controller: str | None = None, disturbance: str | None = No
     dist_name = disturbance
     if dist_name is None or any(node == DISTURBANCE_NODE for node, _, _ in targets):
         dist_name = _preset_name(views[DISTURBANCE_NODE], presets)
-    return _config(views, dist_name, files)
+    return _config(views, dist_name, files, events)
 
 
-def _config(views: dict[str, dict[str, Any]], dist_name: str, files: Sequence[str]) -> RunConfig:
+def _config(views: dict[str, dict[str, Any]], dist_name: str, files: Sequence[str],
+            events: Sequence = ()) -> RunConfig:
     plant = views[PLANT_NODE]
     ctrl = views[CONTROLLER_NODE]
     if ctrl['sample_rate'] != plant['sample_rate']:
         raise ConfigError(f'parameter sample_rate differs between plant_node ({plant["sample_rate"]:g}) '
                           f'and controller_node ({ctrl["sample_rate"]:g}); allowed: the same rate')
+    from .events import schedule
+    changes = schedule(list(events), views, plant['sample_rate'],
+                       int(round(plant['duration'] * plant['sample_rate'])))
     return RunConfig(controller=ctrl['controller_type'], disturbance=dist_name, mode=plant['mode'],
                      sample_rate=plant['sample_rate'], duration=plant['duration'], views=views,
-                     param_files=list(files))
+                     param_files=list(files), events=changes)
 
 
 def override_targets(overrides: dict[str, Any] | None,

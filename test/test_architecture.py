@@ -21,7 +21,7 @@ CORE = {'params', 'model', 'controllers', 'disturbance', 'metrics', 'simulation'
         'analysis', 'plots', 'batch'}
 # ROS-free support the core and everything above may use.
 ROS_FREE_SUPPORT = {'formatting', 'outputs', 'node_params', 'runconfig', 'locations', 'docs_params',
-                    'steps', 'completeness', 'axes'}
+                    'steps', 'completeness', 'axes', 'events'}
 ROS_PACKAGES = {'rclpy', 'std_msgs', 'rosgraph_msgs', 'rcl_interfaces', 'builtin_interfaces',
                 'lifecycle_msgs', 'rosidl_runtime_py', 'rpyutils', 'ament_index_python', 'mcap',
                 'mcap_ros2'}
@@ -149,10 +149,11 @@ def test_the_conformance_check_meets_the_nodes_only_from_outside():
 
 def test_only_the_application_layer_orchestrates_runs():
     # graph.Graph starts node processes, simulation.simulate and batch.simulate_batch run the
-    # loop: only experiment decides what a run is and runs it.
+    # loop: only the application layer (experiment, and livegraph for a graph that stays up)
+    # decides what a run is and runs it.
     for what in (f'{PKG}.graph.Graph', f'{PKG}.simulation.simulate', f'{PKG}.batch.simulate_batch'):
         users = {name for name, imp in GRAPH.items() if what in imp}
-        assert users <= {'experiment'}, (what, users)
+        assert users <= {'experiment', 'livegraph'}, (what, users)
 
 
 def test_core_imports_load_no_ros_at_run_time():

@@ -103,3 +103,31 @@ def test_bad_node_prefixes_and_scalars_are_one_line_exit_2(override, words):
     assert len(lines) == 1 and 'Traceback' not in p.stderr
     for w in words:
         assert w in lines[0], lines[0]
+
+
+def test_an_event_takes_a_scalar_for_a_per_mode_list_as_p_does():
+    args = ['simulate', '--controller', 'pd', '--disturbance', 'sine', '--duration', '1', '--json']
+    scalar = smartbeam(*args, '--event', '0.5:pd.kd=50.0')
+    listed = smartbeam(*args, '--event', '0.5:pd.kd=[50.0, 50.0]')
+    fixed = smartbeam(*args)
+    assert scalar.returncode == listed.returncode == fixed.returncode == 0, scalar.stderr
+    assert json.loads(scalar.stdout)['metrics'] == json.loads(listed.stdout)['metrics']
+    assert json.loads(scalar.stdout)['metrics'] != json.loads(fixed.stdout)['metrics']
+
+
+def test_overrides_on_a_config_with_events_recheck_them_and_a_batch_refuses_events():
+    from smartbeam_ros.events import Event
+    from smartbeam_ros.experiment import simulate_batch
+    from smartbeam_ros.params import ConfigError
+    from smartbeam_ros.runconfig import build_run_config
+    cfg = build_run_config('pd', 'sine', duration=1.0, events=[Event(0.5, {'pd.kd': 50.0})])
+    moved = cfg.with_overrides({'pd.kp': [2.0]})
+    assert [(c.k, c.node, dict(c.changes)) for c in moved.events] == \
+        [(500, 'controller_node', {'pd.kd': [50.0]})]
+    assert moved.events == build_run_config('pd', 'sine', duration=1.0, overrides={'pd.kp': [2.0]},
+                                            events=[Event(0.5, {'pd.kd': 50.0})]).events
+    # A 3-mode list for the 2-mode controller: refused before the run, naming the event.
+    with pytest.raises(ConfigError, match='event at 0.5 s'):
+        build_run_config('pd', 'sine', duration=1.0, events=[Event(0.5, {'pd.kd': [1.0, 2.0, 3.0]})])
+    with pytest.raises(ConfigError, match='timed events'):
+        simulate_batch([cfg])
