@@ -21,6 +21,8 @@
   <!-- the live view (live_node) and smartbeam bench's client of it; pip packages -->
   <exec_depend>python3-foxglove-sdk-pip</exec_depend>
   <exec_depend>python3-websockets</exec_depend>
+  <!-- Dask, for smartbeam sweep on a cluster (imported only then) -->
+  <exec_depend>python3-distributed</exec_depend>
 
   <test_depend>python3-pytest</test_depend>
 

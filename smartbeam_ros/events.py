@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any, Mapping, Sequence
 
 from .node_params import CONTROLLER_NODE, DISTURBANCE_NODE, known_names, node_table
-from .params import ConfigError, parse_override, resolve
+from .params import ConfigError, expand_scalar, parse_override, resolve
 
 EVENT_NODES = (CONTROLLER_NODE, DISTURBANCE_NODE)
 
@@ -146,7 +146,8 @@ def schedule(events: Sequence[Event], views: Mapping[str, Mapping[str, Any]], ra
                                   f'sample {k}; allowed: one value per parameter and sample')
             set_at[k, name] = event.at
             for node in nodes:
-                by_key.setdefault((k, node), {})[name] = value
+                # A single value for a per-mode list sets every mode, as with -p.
+                by_key.setdefault((k, node), {})[name] = expand_scalar(node_table(node)[name], value)
         at_of.setdefault(k, event.at)
     changes = [Change(k, at_of[k], node, by_key[k, node]) for k, node in sorted(by_key)]
     # Every view the run goes through must be valid, not only each value on its own.

@@ -282,8 +282,6 @@ class LiveGraph:
             return
         result.plant_stats = final
         result.steps = final.get('steps', 0)
-        if progress and final.get('state') == 'done':
-            progress(result.steps, cfg.n_steps)   # the plant's last progress line came before
         result.realtime = final.get('realtime')
         if driver is not None:
             result.events_set = driver.applied
@@ -332,6 +330,10 @@ class LiveGraph:
                 if state in ('done', 'failed', 'stopped'):
                     if driver is not None:
                         driver.poll()
+                    # The final status can overtake the last progress line: end the display
+                    # at the steps the plant reports it made.
+                    if progress and isinstance(status.get('steps'), int):
+                        progress(status['steps'], cfg.n_steps)
                     return status
             seen = len(client.statuses)
             for line in self._plant_lines[line_seen:]:

@@ -18,7 +18,7 @@ PKG = 'smartbeam_ros'
 
 # The numerical core: plain numpy/scipy, no ROS (the issue and docs/architecture.md name them).
 CORE = {'params', 'model', 'controllers', 'disturbance', 'metrics', 'simulation', 'topics',
-        'analysis', 'plots', 'signals', 'figures', 'comparison'}
+        'analysis', 'plots', 'signals', 'figures', 'comparison', 'batch'}
 # ROS-free support the core and everything above may use.
 ROS_FREE_SUPPORT = {'formatting', 'outputs', 'node_params', 'runconfig', 'locations', 'docs_params',
                     'steps', 'completeness', 'axes', 'events'}
@@ -104,6 +104,19 @@ def test_core_and_support_modules_import_no_ros_and_nothing_above_them(name):
         assert support <= allowed, f'core module {name} imports {sorted(support - allowed)}'
 
 
+def test_sweeps_sit_beside_studies_and_below_the_command_line():
+    # sweep/ runs experiments through the application layer, like study/; bench may use its
+    # executors; nothing below them imports either.
+    allowed_users = {'sweep', 'bench', 'cli'}
+    users = {name for name, imp in GRAPH.items()
+             if any(top(m) == 'sweep' for m in project_parts(imp)) and top(name) not in allowed_users}
+    assert not users, users
+    for name, imp in GRAPH.items():
+        if top(name) == 'sweep':
+            bad = {top(m) for m in project_parts(imp)} & {'nodes', 'cli', 'study', 'graph'}
+            assert not bad, (name, bad)
+
+
 def test_nothing_outside_cli_imports_cli():
     bad = {name: sorted(m for m in project_parts(imp) if top(m) == 'cli')
            for name, imp in GRAPH.items() if top(name) != 'cli'}
@@ -142,13 +155,12 @@ def test_bag_info_reads_bags_and_runs_only():
 
 
 def test_only_the_application_layer_orchestrates_runs():
-    # graph.Graph starts node processes and simulation.simulate runs the loop: only the
-    # application layer (experiment: one run; livegraph: a graph that stays up) starts
-    # processes, and only experiment runs the loop.
-    users = {name for name, imp in GRAPH.items() if f'{PKG}.graph.Graph' in imp}
-    assert users <= {'experiment', 'livegraph'}, users
-    users = {name for name, imp in GRAPH.items() if f'{PKG}.simulation.simulate' in imp}
-    assert users <= {'experiment'}, users
+    # graph.Graph starts node processes, simulation.simulate and batch.simulate_batch run the
+    # loop: only the application layer (experiment, and livegraph for a graph that stays up)
+    # decides what a run is and runs it.
+    for what in (f'{PKG}.graph.Graph', f'{PKG}.simulation.simulate', f'{PKG}.batch.simulate_batch'):
+        users = {name for name, imp in GRAPH.items() if what in imp}
+        assert users <= {'experiment', 'livegraph'}, (what, users)
 
 
 def test_core_imports_load_no_ros_at_run_time():

@@ -118,7 +118,7 @@ def _typed_ok(spec, value):
 
 
 @pytest.mark.parametrize('path', sorted(p for p in glob.glob(os.path.join(CONFIG, '*.yaml'))
-                                        if not os.path.basename(p).startswith('study_')))
+                                        if not os.path.basename(p).startswith(('study_', 'sweep_'))))
 def test_every_parameter_file_is_valid_for_ros(path):
     """Known names, doubles written as doubles (rclpy refuses 1 for a double), no empty lists."""
     from smartbeam_ros.node_params import run_nodes
@@ -547,3 +547,24 @@ def test_an_event_a_run_cannot_take_fails_the_study_before_it_starts(capsys, tmp
     code, _, err = smartbeam(['study', '--study', str(path), '--out', str(tmp_path / 'o'), '--in-process'],
                              capsys)
     assert code == 2 and 'beam.length is read-only' in err and 'run pd_impulse' in err, err
+
+
+def test_study_params_and_sweep_keys_take_scalars_and_node_prefixes_as_p_does(tmp_path):
+    # One resolution for -p, study params, study sweep keys and smartbeam sweep axes.
+    from smartbeam_ros.runconfig import build_run_config
+    path = tmp_path / 'study_p.yaml'
+    path.write_text('study:\n  params_files: [beam.yaml, plant.yaml]\n  duration: 0.4\n'
+                    '  params: {psmc.u: 0.5, controller_node:piezo.d31: -2.1e-10}\n'
+                    '  sweep: {pd.kd: [50.0, 100.0]}\n'
+                    '  runs:\n    - {controller: psmc_aac, disturbance: impulse}\n')
+    study = st.load_study(str(path))
+    cfgs = st.build_configs(study)
+    assert len(cfgs) == 2
+    for run, cfg, kd in zip(study.runs, cfgs, (50.0, 100.0)):
+        same = build_run_config(sample_rate=study.rate, duration=0.4, mode=study.mode,
+                                param_files=run.param_files,
+                                overrides={'psmc.u': [0.5], 'pd.kd': [kd],
+                                           'controller_node:piezo.d31': -2.1e-10})
+        assert cfg.views == same.views
+        assert cfg.controller_params['psmc.u'] == [0.5] and cfg.controller_params['pd.kd'] == [kd]
+        assert cfg.controller_params['piezo.d31'] == -2.1e-10 != cfg.plant['piezo.d31']

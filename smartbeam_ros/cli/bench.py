@@ -9,8 +9,12 @@ def register(subparsers):
         'bench', help='measure graph throughput and real-time latency',
         description='Measure, in one run: the bare rclpy ping-pong between two processes (the '
                     'transport baseline), lockstep throughput of the full graph with recording, '
-                    'real-time mode at 1 kHz and 2 kHz, and the live view\'s effect on the 1 kHz '
-                    'deadline misses (the same run with live_node and a WebSocket client).')
+    if not 1 <= args.live_pairs <= 20:
+        raise ConfigError(f'--live-pairs {args.live_pairs} is invalid; allowed: 1 .. 20')
+    if args.batch_runs < 10:
+        raise ConfigError(f'--batch-runs {args.batch_runs} is invalid; allowed: >= 10')
+    r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id,
+                  live_pairs=args.live_pairs, graph=not args.batch_only, batch_runs=args.batch_runs)
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--lockstep-steps', type=int, default=20000, metavar='N')
     p.add_argument('--realtime-seconds', type=float, default=20.0, metavar='S')
@@ -18,6 +22,10 @@ def register(subparsers):
     p.add_argument('--live-pairs', type=int, default=1, metavar='N',
                    help='1 kHz real-time runs without and with the live view and a client, in '
                         'alternating pairs (default 1)')
+    p.add_argument('--batch-only', action='store_true',
+                   help='only the batched engine (key batch): no graph runs')
+    p.add_argument('--batch-runs', type=int, default=2000, metavar='N',
+                   help='runs per controller for the batched engine (default 2000)')
     p.set_defaults(handler=_run)
     return p
 
@@ -33,5 +41,9 @@ def _run(args) -> int:
         raise ConfigError(f'--live-pairs {args.live_pairs} is invalid; allowed: 1 .. 20')
     r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id,
                   live_pairs=args.live_pairs)
+    if args.batch_runs < 10:
+        raise ConfigError(f'--batch-runs {args.batch_runs} is invalid; allowed: >= 10')
+    r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id,
+                  graph=not args.batch_only, batch_runs=args.batch_runs)
     print(dump_json(r) if args.json else format_results(r))
     return 0
