@@ -17,7 +17,6 @@ from __future__ import annotations
 import json
 import os
 
-from . import topics as T
 from .analysis import Problem, Unusable, one_line
 
 

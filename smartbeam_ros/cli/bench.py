@@ -9,12 +9,10 @@ def register(subparsers):
         'bench', help='measure graph throughput and real-time latency',
         description='Measure, in one run: the bare rclpy ping-pong between two processes (the '
                     'transport baseline), lockstep throughput of the full graph with recording, '
-    if not 1 <= args.live_pairs <= 20:
-        raise ConfigError(f'--live-pairs {args.live_pairs} is invalid; allowed: 1 .. 20')
-    if args.batch_runs < 10:
-        raise ConfigError(f'--batch-runs {args.batch_runs} is invalid; allowed: >= 10')
-    r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id,
-                  live_pairs=args.live_pairs, graph=not args.batch_only, batch_runs=args.batch_runs)
+                    'real-time mode at 1 kHz and 2 kHz, the live view\'s effect on the 1 kHz '
+                    'deadline misses (the same run with live_node and a WebSocket client), '
+                    'a graph that stays up (overhead per run), and the batched in-process '
+                    'engine of smartbeam sweep (serial and on a Dask LocalCluster of 2 workers).')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--lockstep-steps', type=int, default=20000, metavar='N')
     p.add_argument('--realtime-seconds', type=float, default=20.0, metavar='S')
@@ -39,11 +37,9 @@ def _run(args) -> int:
         raise ConfigError(f'--realtime-seconds {args.realtime_seconds!r} is invalid; allowed: > 0')
     if not 1 <= args.live_pairs <= 20:
         raise ConfigError(f'--live-pairs {args.live_pairs} is invalid; allowed: 1 .. 20')
-    r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id,
-                  live_pairs=args.live_pairs)
     if args.batch_runs < 10:
         raise ConfigError(f'--batch-runs {args.batch_runs} is invalid; allowed: >= 10')
     r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id,
-                  graph=not args.batch_only, batch_runs=args.batch_runs)
+                  live_pairs=args.live_pairs, graph=not args.batch_only, batch_runs=args.batch_runs)
     print(dump_json(r) if args.json else format_results(r))
     return 0

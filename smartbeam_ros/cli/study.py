@@ -34,9 +34,8 @@ def register(subparsers):
 
 
 def run(args) -> int:
-    from ..params import ConfigError
-    from ..study import load_study, run_study
     from ..locations import check_domain_id
+    from ..study import load_study, run_study
     check_domain_id(args.domain_id)
     study = load_study(args.study)
     summary = run_study(study, args.out, overwrite=args.overwrite, domain_id=args.domain_id,
