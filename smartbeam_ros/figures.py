@@ -168,16 +168,35 @@ def _gains_text(loop) -> str:
     return text
 
 
+def controller_setups(run) -> list[tuple[str, dict | None, float | None]]:
+    """(law, controller parameters, from t) of each stretch of a run between its controller
+    switches: the stored parameters, then each of the controller's recorded events applied in
+    order (a switched run has one linear loop per stretch, not one for the run)."""
+    params = run.config.get('controller_params')
+    if not isinstance(params, dict):
+        return [(run.controller, None, None)]
+    params = dict(params)
+    out = [(str(params.get('controller_type', run.controller)), params, None)]
+    changes: dict = {}
+    for e in run.events or ():
+        if e.get('node') == 'controller_node':
+            changes.setdefault((e['k'], e.get('t')), {})[e['name']] = e['value']
+    for (_, t), changed in sorted(changes.items(), key=lambda kv: kv[0][0]):
+        params = {**params, **changed}
+        out.append((str(params.get('controller_type', run.controller)), params, t))
+    return out
+
+
 def closed_loop_figure(model, x: float, runs, models: Models, path: str, warn: Warn) -> str | None:
     """The closed-loop response of every distinct controller set-up among ``runs`` (off has no
-    loop of its own: it is the open loop), on ``model``; None when no run has a controller."""
+    loop of its own: it is the open loop; a switched run has one per stretch between its
+    switches), on ``model``; None when no run has a controller."""
     from .controllers import LINEARISATION
     seen, curves, notes = set(), [], []
     f_top = 3.0 * model.frequencies_hz[-1]
     used = []
-    for r in runs:
-        params = r.config.get('controller_params')
-        if r.controller not in LINEARISATION:
+    for r, law, params, since in ((r, *setup) for r in runs for setup in controller_setups(r)):
+        if law not in LINEARISATION:
             continue
         if not isinstance(params, dict) or not r.sample_rate:
             warn(f'{r.bag}: no controller parameters or sample rate stored; its closed-loop '
@@ -190,18 +209,19 @@ def closed_loop_figure(model, x: float, runs, models: Models, path: str, warn: W
         nyquist = 0.5 * r.sample_rate
         f = signals.response_grid(model, min(f_top, 0.999 * nyquist))
         H, loop = signals.closed_loop_response(model, ctrl_model, params, r.sample_rate, x, f)
-        key = (r.controller, r.sample_rate, loop.A.tobytes())
+        key = (law, r.sample_rate, loop.A.tobytes())
         if key in seen:
             continue
         seen.add(key)
-        if r.controller not in used:
-            used.append(r.controller)
-        gain = 'Kp' if r.controller == 'pd' else 'Kchi'
+        if law not in used:
+            used.append(law)
+        gain = 'Kp' if law == 'pd' else 'Kchi'
         rho = loop.spectral_radius
+        after = '' if since is None else f', after the switch at {since:g} s'
         curves.append({'f': f, 'H': H, 'style': plots.STYLES[len(curves) % len(plots.STYLES)],
-                       'label': f'{plots.controller_label(r.controller)}: {gain} {_gains_text(loop)}, '
+                       'label': f'{plots.controller_label(law)}: {gain} {_gains_text(loop)}, '
                                 f'sampled at {r.sample_rate:g} Hz (spectral radius {rho:.4f}'
-                                f'{"" if rho < 1 else ", UNSTABLE"})'})
+                                f'{"" if rho < 1 else ", UNSTABLE"}){after}'})
     if not curves:
         return None
     f_all = signals.response_grid(model, f_top)

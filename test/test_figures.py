@@ -378,3 +378,35 @@ def test_a_shorter_beam_than_the_points_gets_no_deflection(tmp_path, captured):
     fig = next(fig for p, fig in captured if p.endswith('/deflection_impulse.png'))
     labels = {line.get_label() for ax in fig.axes for line in ax.lines}
     assert 'off' in labels and 'short' not in labels
+
+
+def test_a_switched_run_has_a_closed_loop_per_stretch(tmp_path, captured):
+    """A PD run switched to PSMC+AAC with new gains: one sampled loop per stretch between its
+    switches, each the loop of the law and gains then (the loop of a run that starts with
+    them), labelled with the switch time."""
+    from smartbeam_ros.experiment import run_in_process
+    from smartbeam_ros.figures import Models, closed_loop_figure
+    from smartbeam_ros.recordings import load_run
+    run_in_process(build_run_config(controller='pd', disturbance='impulse', duration=0.3), str(tmp_path / 'pd'))
+    run = load_run(str(tmp_path / 'pd'), [])
+    run.events = [{'t': 0.1, 'k': 100, 'node': 'controller_node', 'name': 'controller_type', 'value': 'psmc_aac'},
+                  {'t': 0.1, 'k': 100, 'node': 'controller_node', 'name': 'psmc.kd', 'value': [50.0, 50.0]},
+                  {'t': 0.2, 'k': 200, 'node': 'disturbance_node', 'name': 'disturbance.impulse.peak',
+                   'value': 2.0}]
+    problems = []
+    models = Models()
+    plant = models.plant(run)
+    closed_loop_figure(plant, 0.09, [run], models, str(tmp_path / 'cl.png'), problems.append)
+    assert problems == []
+    (_, fig), = captured
+    labels = [t.get_text() for t in fig.legends[0].get_texts()]
+    loops = [lab for lab in labels if 'sampled at' in lab]
+    assert len(loops) == 2 and loops[0].startswith('PD: Kp 400') and 'after' not in loops[0]
+    assert loops[1].startswith('PSMC+AAC: Kchi 400, Kd 50') and loops[1].endswith('after the switch at 0.1 s')
+    # the second curve is the loop of a run that starts with those gains
+    cfg = build_run_config(controller='psmc_aac', disturbance='impulse', overrides={'psmc.kd': [50.0, 50.0]})
+    mag_line = next(line for line in fig.axes[0].lines if line.get_label() == loops[1])
+    f = np.asarray(mag_line.get_xdata())
+    want, _ = signals.closed_loop_response(plant, cfg.build_controller().model, cfg.controller_params,
+                                           1000.0, 0.09, f)
+    np.testing.assert_allclose(mag_line.get_ydata(), np.abs(want), rtol=1e-12)
