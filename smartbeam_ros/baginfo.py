@@ -14,10 +14,8 @@ completeness check of the sample tags and why, timed parameter changes).
 """
 from __future__ import annotations
 
-import json
 import os
 
-from . import topics as T
 from .analysis import Problem, Unusable, one_line
 
 
@@ -47,16 +45,8 @@ def _qos_summary(profiles) -> str:
 
 def recording_record(reader) -> dict | None:
     """The recorder's own account of the recording (its ``recording`` Metadata record)."""
-    record = reader.records.get('recording')
-    if not record:
-        return None
-    out = {}
-    for key, text in record.items():
-        try:
-            out[key] = json.loads(text)
-        except (TypeError, ValueError):
-            out[key] = text
-    return out
+    from .recordings import metadata_record
+    return metadata_record(reader, 'recording')
 
 
 def bag_facts(path: str) -> dict:

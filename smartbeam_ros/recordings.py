@@ -137,19 +137,29 @@ def simulation_status(result, run: str) -> dict:
 
 
 # ------------------------------------------------------------- reading
+def metadata_record(reader, name: str) -> dict | None:
+    """A Metadata record the recorder wrote (``plant_status``, ``recording``), its JSON values
+    decoded (text kept as it is where it is not JSON); None when the bag has none."""
+    import json
+    record = reader.records.get(name)
+    if not record:
+        return None
+    out = {}
+    for key, text in record.items():
+        try:
+            out[key] = json.loads(text)
+        except (TypeError, ValueError):
+            out[key] = text
+    return out
+
+
 def plant_status(reader) -> dict | None:
     """The plant's final status of a bag: the recorder's Metadata record, else the last
     message on /beam/plant_status ('running' when the run never ended in the recording)."""
     import json
-    record = reader.records.get('plant_status')
+    record = metadata_record(reader, 'plant_status')
     if record:
-        out = {}
-        for key, text in record.items():
-            try:
-                out[key] = json.loads(text)
-            except (TypeError, ValueError):
-                out[key] = text
-        return out
+        return record
     if reader.topics.get(topics.PLANT_STATUS) != topics.STRING:
         return None
     from rclpy.serialization import deserialize_message
