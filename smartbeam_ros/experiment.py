@@ -493,6 +493,46 @@ def run_through_graph(cfg: RunConfig, out: str, domain_id: int | None = None,
     return result
 
 
+# The graph and the in-process loop step the same code: in lockstep they agree to rounding.
+ORACLE_TOLERANCE = 1e-12
+
+
+def with_recorded_switches(cfg: RunConfig, switches: list[dict]) -> RunConfig:
+    """``cfg`` with the parameter changes a recording holds (analysis.Run.events) as its
+    events, in place of the scheduled ones."""
+    import dataclasses
+    from .events import Change
+    grouped: dict[tuple, dict] = {}
+    for e in switches:
+        grouped.setdefault((e['k'], e['node']), {})[e['name']] = e['value']
+    changes = [Change(k=k, at=k / cfg.sample_rate, node=node, changes=vals)
+               for (k, node), vals in sorted(grouped.items())]
+    return dataclasses.replace(cfg, events=changes)
+
+
+def oracle_mismatch(cfg: RunConfig, q_recorded) -> str | None:
+    """A lockstep run checked against the in-process loop of the same configuration (its
+    events included): None when the recorded modal displacements equal it, else one line
+    naming the first sample where they differ. A run that says ok is also right."""
+    import numpy as np
+    with warnings.catch_warnings():
+        warnings.simplefilter('ignore', RuntimeWarning)   # a diverging run overflows alike
+        sim, _ = simulate_config(cfg)
+        q = np.asarray(q_recorded, dtype=float)
+        if q.shape != sim.q.shape:
+            return (f'the recorded modal state has shape {q.shape}, the in-process loop of this '
+                    f'configuration {sim.q.shape}')
+        both_bad = ~np.isfinite(q) & ~np.isfinite(sim.q)
+        diff = np.where(both_bad, 0.0, np.abs(q - sim.q))
+    bad = np.flatnonzero(~(diff <= ORACLE_TOLERANCE).all(axis=1))
+    if not len(bad):
+        return None
+    k = int(bad[0])
+    return (f'the recorded run differs from the in-process loop of its configuration from sample '
+            f'{k} on (max |q - q_oracle| = {float(np.nanmax(diff)):.3g}, {len(bad)} samples): the graph '
+            'did not run the experiment it was given')
+
+
 def analyse(result: ExperimentResult, out: str) -> None:
     """Metrics, completeness and real-time findings of a recorded run into ``result``."""
     try:
@@ -519,6 +559,12 @@ def analyse(result: ExperimentResult, out: str) -> None:
         result.ok = False
         result.errors += [f'incomplete recording: {p}' for p in run.problems] or \
             ['the recording could not be checked for completeness']
+    elif result.config.mode == 'lockstep' and run.time_base.startswith('sample index'):
+        # with the switches as recorded: a change made by hand during the run is part of it
+        mismatch = oracle_mismatch(with_recorded_switches(result.config, run.events), run.q)
+        if mismatch:
+            result.ok = False
+            result.errors.append(mismatch)
     rt = result.realtime or run.realtime
     if rt:
         result.realtime = rt

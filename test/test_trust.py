@@ -376,3 +376,33 @@ def test_strings_that_look_like_numbers_reach_the_nodes_as_strings(tmp_path):
         run = new_run_id()
         assert isinstance(__import__('yaml').safe_load(run), str)
         assert parse_sample_label(sample_label(3, run)) == (3, run)
+
+
+# ------------------------------------------------------------------ a run that says ok is right
+def test_a_lockstep_run_is_checked_against_the_in_process_loop():
+    from smartbeam_ros.experiment import oracle_mismatch
+    cfg = build_run_config('pd', 'impulse', duration=0.3)
+    sim, _ = simulate_config(cfg)
+    assert oracle_mismatch(cfg, sim.q) is None
+    q = sim.q.copy()
+    q[123, 1] += 1e-9
+    why = oracle_mismatch(cfg, q)
+    assert why.startswith('the recorded run differs from the in-process loop of its configuration '
+                          'from sample 123 on') and '1 samples' in why, why
+    assert 'shape (299, 2)' in oracle_mismatch(cfg, sim.q[:-1])
+
+
+def test_a_graph_that_ran_other_gains_than_its_configuration_is_not_ok(tmp_path, ros_domain):
+    """Complete and recorded, but not the experiment it was given (a node that took another
+    value than the run's): the run fails, naming the sample where it parts from the oracle
+    (sample 2: Kd first acts on v_a(1), since the velocity estimate starts at 0)."""
+    from smartbeam_ros.experiment import analyse, run_graph
+    cfg = build_run_config('pd', 'impulse', duration=0.3)
+    out = str(tmp_path / 'bag')
+    result = run_graph(cfg, out, domain_id=ros_domain,
+                       extra_params={'controller_node': {'pd.kd': [50.0, 50.0]}})
+    assert result.ok, result.errors
+    analyse(result, out)
+    assert result.complete is True and not result.ok
+    assert any(e.startswith('the recorded run differs from the in-process loop of its configuration '
+                            'from sample 2 on') for e in result.errors), result.errors
