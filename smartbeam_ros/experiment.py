@@ -26,8 +26,8 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
-from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, LIVE_NODE, PLANT_NODE, RECORDER_NODE,
-                          TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL)
+from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, LIVE_NODE, PLANT_NODE,
+                          RECORDER_DRAIN_TIMEOUT_S, RECORDER_NODE, TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL)
 from .params import ConfigError
 from .runconfig import RunConfig
 
@@ -210,7 +210,9 @@ def run_in_process(cfg: RunConfig, out: str | None = None, source: str = 'simula
 # ------------------------------------------------------------- graph
 _START_ALLOWANCE_S = 30.0   # starting four processes and discovery, on a loaded machine
 _SLACK_S = 5.0              # beyond a node's own timeouts before the launcher steps in
-_RECORDER_DRAIN_S = 15.0    # the recorder's drain after the plant's end, and its close
+# the recorder's drain after the plant's end, its close and its process teardown (on a loaded
+# machine each takes its whole allowance)
+_RECORDER_DRAIN_S = RECORDER_DRAIN_TIMEOUT_S + TEARDOWN_LIMIT_S + _SLACK_S
 _EXIT_GRACE_S = TEARDOWN_LIMIT_S + _SLACK_S   # a plant's exit after announcing its end
 
 

@@ -29,6 +29,8 @@ NODE_ORDER = (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE, RECORDER_NODE, REPL
 # How a node that finished its work ends a hung middleware teardown (see
 # nodes.common.teardown_watchdog); the launcher reads the signal as "done".
 TEARDOWN_LIMIT_S = 5.0
+# The recorder's wait, after the plant's end, for the last messages its check says it must hold.
+RECORDER_DRAIN_TIMEOUT_S = 10.0
 TEARDOWN_SIGNAL = signal.SIGALRM
 
 MODES = ('lockstep', 'realtime')

@@ -112,12 +112,17 @@ def get_param(tester, node_name, name):
 
 
 def assert_bag_equals_oracle(bag, cfg):
-    """The recorded modal state of ``bag`` equals the in-process loop of ``cfg`` to 1e-12."""
+    """The recorded modal state of ``bag``, sample by sample (by its tags: a message held until
+    discovery named its publisher is written later in the file, with its receive time), equals
+    the in-process loop of ``cfg`` to 1e-12."""
     import numpy as np
     from smartbeam_ros import topics
     from smartbeam_ros.bag import BagReader
     from smartbeam_ros.experiment import simulate_config
-    _, state = BagReader(str(bag)).arrays(topics.MODAL_STATE)
+    ms = BagReader(str(bag)).tagged([topics.MODAL_STATE])[topics.MODAL_STATE]
+    order = np.argsort(ms.k, kind='stable')
+    assert ms.k[order].tolist() == list(range(cfg.n_steps)), 'every sample once'
+    state = ms.data[order]
     sim, _ = simulate_config(cfg)
     assert state.shape == (cfg.n_steps, 2 * sim.q.shape[1])
     assert np.max(np.abs(state - np.hstack([sim.q, sim.qdot]))) <= 1e-12

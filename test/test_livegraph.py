@@ -9,8 +9,10 @@ import signal
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
+from smartbeam_ros import topics
 from smartbeam_ros.bag import BagReader
 from smartbeam_ros.events import parse_event
 from smartbeam_ros.livegraph import LiveGraph
@@ -53,6 +55,10 @@ def test_six_runs_on_one_start_each_equal_the_oracle(tmp_path, ros_domain):
         assert result.plant_stats['run'] == result.run_id and result.plant_stats['state'] == 'done'
         assert BagReader(str(tmp_path / f'run{i}')).metadata['run_id'] == result.run_id
         assert_bag_equals_oracle(tmp_path / f'run{i}', cfg)
+        # receive times (simulated) follow the samples: none carries the previous run's clock
+        ms = BagReader(str(tmp_path / f'run{i}')).tagged([topics.MODAL_STATE])[topics.MODAL_STATE]
+        log = ms.log_ns[np.argsort(ms.k)]
+        assert np.all(np.diff(log) >= 0) and log[0] < 1_000_000_000 / cfg.sample_rate * 2, (i, log[:3])
     assert len({r.run_id for r in results}) == 6
 
 

@@ -14,7 +14,7 @@ import time
 import numpy as np
 import pytest
 
-from ros_helpers import Proc, spin_until, tag_of, tagged
+from ros_helpers import Proc, assert_bag_equals_oracle, spin_until, tag_of, tagged
 
 from smartbeam_ros import metrics, topics
 from smartbeam_ros.bag import BagReader
@@ -247,7 +247,8 @@ def test_a_node_killed_mid_run(victim, mode, tmp_path, ros_domain):
     assert p.returncode != 0
     report = json.loads(stdout)
     assert any(victim in e for e in report['errors']), report['errors']
-    assert ended < 5.0 + 5.0 + 15.0  # step_timeout + the launcher's slack + the recorder's drain
+    from smartbeam_ros.experiment import _RECORDER_DRAIN_S
+    assert ended < 5.0 + 5.0 + _RECORDER_DRAIN_S  # step_timeout + the launcher's slack + the recorder's drain
     assert node_pids(ros_domain) == []
     if victim == 'recorder_node':
         assert report.get('truncated') or not (out / 'metadata.yaml').exists()
@@ -324,8 +325,7 @@ def test_nothing_lost_in_lockstep_with_cpu_hogs(tmp_path, ros_domain):
     assert p.returncode == 0 and report['complete'] is True, (report['errors'], stderr[-500:])
     cfg = build_run_config('psmc_aac', 'sine', duration=1.5)
     ref, _ = simulate_config(cfg)
-    _, state = BagReader(str(tmp_path / 'b')).arrays(topics.MODAL_STATE)
-    assert np.max(np.abs(state - np.hstack([ref.q, ref.qdot]))) <= 1e-12
+    assert_bag_equals_oracle(tmp_path / 'b', cfg)
 
 
 # ------------------------------------------------------------------ a full disk

@@ -29,10 +29,11 @@ import sys
 import time
 
 from .. import completeness, topics
-from ..node_params import CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_NODE, node_table
+from ..node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORDER_DRAIN_TIMEOUT_S,
+                           RECORDER_NODE, node_table)
 from ..params import ConfigError
-from ..runconfig import run_config_from_node_values
 from ..qos import data_qos, latched_qos
+from ..runconfig import run_config_from_node_values
 from ..steps import PeerFilter
 from .common import STOP_REASON, FastSpinner, run_node, running, steady_clock
 from .parameters import install_validator, make_node, plain
@@ -41,7 +42,7 @@ from .tagged import Drops
 SUMMARY = 'Records the beam topics into a rosbag2-compatible MCAP bag directory.'
 
 _LATCHED = (topics.PLANT_STATUS, topics.EMERGENCY_STOP)
-_DRAIN_TIMEOUT_S = 10.0   # after the plant's end, at most this long for the last messages
+_DRAIN_TIMEOUT_S = RECORDER_DRAIN_TIMEOUT_S   # after the plant's end, at most this long
 _QUIET_S = 0.3            # real time: the streams are drained when quiet this long
 _QUIET_INCOMPLETE_S = 1.0  # real time, a check that still fails: nothing came for this long
 _PLANT_GONE_S = 2.0       # a plant without a final status, unseen this long, is gone
@@ -141,6 +142,9 @@ class RecorderNode:
         self.closed = False
         self.failed_write = None
         self._plant_seen = time.monotonic()
+        # A new run's simulated time starts at 0: until its first /clock arrives, receive times
+        # must not carry the previous run's clock (a graph that stays up).
+        self._sim_ns = 0
         self._asked: dict[str, object] = {}       # node -> the pending GetParameters future
         self._answers: dict[str, dict] = {}       # node -> {name: value}
         self._ask_until = None
