@@ -745,6 +745,12 @@ class Conformance:
             self._widths(s)
             probe = schedule.get(k)
             bad = []
+            if probe is not None and probe[2] == 'foreign' and not p.rogue_matched(timeout=0.0):
+                # A publisher's messages before it matches the plant's subscription are never
+                # delivered (volatile): nothing would be refused. Probe again a little later.
+                later = next(j for j in range(k + 8, k + 10_000, 8) if j not in schedule)
+                schedule[later] = probe
+                probe = None
             if probe is not None:
                 check, topic, kind = probe
                 target = k if topic == topics.ACTUATOR or kind == 'duplicate' else k + RT_LEAD
@@ -789,6 +795,9 @@ class Conformance:
             p.spin_until(lambda: s.final is not None or s.proc.poll() is not None, limit)
             if s.final is None:
                 s.aborted = f'no final status within {limit:g} s'
+            elif probes and not any(b[2] == 'foreign' for b in s.bad_sent):
+                s.violate('foreign_publisher', f"{ROGUE_NAME}'s publishers never matched the plant's "
+                                               'subscriptions during the run (nothing to refuse)')
         finally:
             p.on_sensor = p.on_running = None
 
