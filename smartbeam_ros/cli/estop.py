@@ -68,11 +68,25 @@ def run(args) -> int:
                   f'{args.timeout:g} s; the latched stop message was published', file=sys.stderr)
             return 1
         print('emergency stop acknowledged by the plant')
-        _linger(executor, 0.5)  # the latched message reaches late readers
+        _deliver(node, pub, executor, EMERGENCY_STOP)
         return 0
     finally:
         node.destroy_node()
         ctx.try_shutdown()
+
+
+def _deliver(node, pub, executor, topic: str, limit: float = 5.0) -> None:
+    """Stay until the latched stop has reached every subscriber discovery knows of (the
+    recorder, the controller): matched and acknowledged, at most ``limit`` seconds (a
+    publisher that exits first leaves late subscribers without it)."""
+    from rclpy.duration import Duration
+    _linger(executor, 0.2)
+    end = time.monotonic() + limit
+    while time.monotonic() < end:
+        known = node.count_subscribers(topic)
+        if pub.get_subscription_count() >= known and pub.wait_for_all_acked(Duration(seconds=0.2)):
+            return
+        executor.spin_once(timeout_sec=0.05)
 
 
 def _linger(executor, seconds: float) -> None:
