@@ -12,7 +12,7 @@ import os
 import shutil
 import sys
 
-from .params import ConfigError
+from .params import ConfigError, read_yaml
 
 PACKAGE = 'smartbeam_ros'
 
@@ -157,3 +157,26 @@ def find_param_file(name: str, dirs, what: str) -> str:
         if os.path.isfile(p):
             return os.path.abspath(p)
     raise ConfigError(f'{what}: parameter file {name} not found (looked in {", ".join(dirs)})')
+
+
+def check_keys(d: dict, allowed, what: str) -> None:
+    """Unknown keys are errors (a typo must not silently change a study or a sweep)."""
+    extra = sorted(set(map(str, d)) - set(allowed))
+    if extra:
+        raise ConfigError(f'{what}: unknown key {extra[0]!r}; allowed: ' + ', '.join(allowed))
+
+
+def read_definition(path: str, key: str, allowed, prefix: str) -> tuple[dict, str, str]:
+    """A study or sweep file: (its ``key`` section with only ``allowed`` keys, the file named
+    for messages, its name: the section's ``name`` or the file name without ``prefix``)."""
+    where = f'{key} file {path}'
+    doc = read_yaml(path, where)
+    if not isinstance(doc, dict) or not isinstance(doc.get(key), dict):
+        raise ConfigError(f'{where}: expected a mapping with a "{key}" key '
+                          f'(see smartbeam_ros/{key}/spec.py)')
+    check_keys(doc, (key,), where)
+    section = doc[key]
+    check_keys(section, allowed, where)
+    stem = os.path.splitext(os.path.basename(path))[0]
+    name = str(section.get('name') or (stem[len(prefix):] if stem.startswith(prefix) else stem))
+    return section, where, name

@@ -44,9 +44,10 @@ import re
 from dataclasses import dataclass, field
 from typing import Sequence
 
-from ..locations import config_dir, find_definition, find_param_file, preset_names
+from ..locations import (check_keys, config_dir, find_definition, find_param_file, preset_names,
+                         read_definition)
 from ..outputs import MARKER_NAMES
-from ..params import ConfigError, read_yaml
+from ..params import ConfigError
 from ..runconfig import CONTROLLER_PRESET_PREFIX, DISTURBANCE_PRESET_PREFIX
 
 STUDY_PREFIX = 'study_'
@@ -158,26 +159,11 @@ def _point_name(point: dict) -> str:
     return re.sub(r'[^A-Za-z0-9_.-]+', '', raw.replace('+', ''))
 
 
-def _unknown(d: dict, allowed: Sequence[str], what: str) -> None:
-    extra = sorted(set(d) - set(allowed))
-    if extra:
-        raise ConfigError(f'{what}: unknown key {extra[0]!r}; allowed: ' + ', '.join(allowed))
-
-
 def load_study(name_or_path: str) -> Study:
     """Parse and check a study file (presets and files must exist); raises ConfigError."""
     from ..node_params import MODES
     path = find_study(name_or_path)
-    where = f'study file {path}'
-    doc = read_yaml(path, where)
-    if not isinstance(doc, dict) or not isinstance(doc.get('study'), dict):
-        raise ConfigError(f'{where}: expected a mapping with a "study" key (see smartbeam_ros/study/spec.py)')
-    _unknown(doc, ('study',), where)
-    s = doc['study']
-    _unknown(s, _STUDY_KEYS, where)
-    base = os.path.basename(path)
-    stem = base[:-5] if base.endswith('.yaml') else os.path.splitext(base)[0]
-    name = str(s.get('name') or (stem[len(STUDY_PREFIX):] if stem.startswith(STUDY_PREFIX) else stem))
+    s, where, name = read_definition(path, 'study', _STUDY_KEYS, STUDY_PREFIX)
     dirs = [os.path.dirname(path), config_dir()]
     dirs = list(dict.fromkeys(dirs))
     common = [_find_file(n, dirs, where) for n in _file_list(s.get('params_files'), f'{where}: params_files')]
@@ -207,7 +193,7 @@ def load_study(name_or_path: str) -> Study:
         rw = f'{where}: run {i}'
         if not isinstance(r, dict):
             raise ConfigError(f'{rw} is not a mapping; allowed: {{controller, disturbance, ...}}')
-        _unknown(r, _RUN_KEYS, rw)
+        check_keys(r, _RUN_KEYS, rw)
         c, d = r.get('controller'), r.get('disturbance')
         if isinstance(c, bool):  # YAML 1.1 reads a bare off as false
             c = 'off' if c is False else 'on'

@@ -50,8 +50,9 @@ from typing import Any
 from .. import __version__
 from ..axes import grid, parse_axes, random_points
 from ..formatting import jsonable
-from ..locations import config_dir, find_definition, find_param_file, preset_names
-from ..params import ConfigError, read_yaml
+from ..locations import (check_keys, config_dir, find_definition, find_param_file, preset_names,
+                         read_definition)
+from ..params import ConfigError
 from ..runconfig import (CONTROLLER_PRESET_PREFIX, DISTURBANCE_PRESET_PREFIX, RunConfig,
                          build_run_config, disturbance_presets, override_targets)
 
@@ -127,12 +128,6 @@ def find_sweep(name_or_path: str) -> str:
     return find_definition(SWEEP_PREFIX, 'sweep', name_or_path)
 
 
-def _unknown(d: dict, allowed, what: str) -> None:
-    extra = sorted(set(map(str, d)) - set(allowed))
-    if extra:
-        raise ConfigError(f'{what}: unknown key {extra[0]!r}; allowed: ' + ', '.join(allowed))
-
-
 _find_file = find_param_file
 
 
@@ -147,21 +142,13 @@ def load_sweep(name_or_path: str, allow_unstable: bool | None = None) -> Sweep:
     """Parse and check a sweep file, build every run's RunConfig and check every run's
     stability; raises ConfigError (one line naming the file and what is wrong)."""
     path = find_sweep(name_or_path)
-    where = f'sweep file {path}'
-    doc = read_yaml(path, where)
-    if not isinstance(doc, dict) or not isinstance(doc.get('sweep'), dict):
-        raise ConfigError(f'{where}: expected a mapping with a "sweep" key (see smartbeam_ros/sweep/spec.py)')
-    _unknown(doc, ('sweep',), where)
-    s = doc['sweep']
-    _unknown(s, _KEYS, where)
-    stem = os.path.splitext(os.path.basename(path))[0]
-    name = str(s.get('name') or (stem[len(SWEEP_PREFIX):] if stem.startswith(SWEEP_PREFIX) else stem))
+    s, where, name = read_definition(path, 'sweep', _KEYS, SWEEP_PREFIX)
     dirs = list(dict.fromkeys([os.path.dirname(path), config_dir()]))
     base = s.get('base') or {}
     if not isinstance(base, dict):
         raise ConfigError(f'{where}: base = {base!r} is invalid; allowed: a mapping of '
                           + ', '.join(_BASE_KEYS))
-    _unknown(base, _BASE_KEYS, f'{where}: base')
+    check_keys(base, _BASE_KEYS, f'{where}: base')
     files = base.get('params_files') or []
     if isinstance(files, str):
         files = [files]
