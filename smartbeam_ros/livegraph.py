@@ -122,8 +122,7 @@ class LiveGraph:
         self.base = cfg
         self._connect()
         try:
-            for node in NODES:
-                self.client.wait_for(node, 30.0 + _SLACK_S)
+            self.client.wait_for_all(NODES, 30.0 + _SLACK_S)
         except ConfigError:
             dead = self._dead()
             self.stop()
@@ -134,9 +133,8 @@ class LiveGraph:
         """Use nodes started elsewhere (smartbeam up, ros2 run); ConfigError naming a missing
         node or a read-only value that differs from the run's."""
         self._connect()
-        for node in NODES:
-            # `smartbeam up &` just before: the nodes may still be starting (discovery).
-            self.client.wait_for(node, _ATTACH_S)
+        # `smartbeam up &` just before: the nodes may still be starting (discovery).
+        self.client.wait_for_all(NODES, _ATTACH_S)
         have = {}
         for node, wanted in structural(cfg).items():
             have = self.client.get_parameters(node, list(wanted))

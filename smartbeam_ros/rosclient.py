@@ -196,20 +196,6 @@ class GraphClient:
             if not ok:
                 raise ConfigError(reason or f'{node} refused {name} = {values[name]!r}')
 
-    def set_atomically(self, node: str, values: dict[str, Any]) -> None:
-        """All of ``values`` or none (SetParametersAtomically: the node checks them as a whole)."""
-        from rcl_interfaces.srv import SetParametersAtomically
-        from rclpy.parameter import Parameter
-        msgs = [Parameter(name, value=value).to_parameter_msg() for name, value in values.items()]
-        client = self._clients.get((node, 'atomic'))
-        if client is None:
-            client = self._clients[(node, 'atomic')] = self.node.create_client(
-                SetParametersAtomically, f'/{node.lstrip("/")}/set_parameters_atomically')
-        r = self._call_client(client, node, 'set_parameters_atomically',
-                              SetParametersAtomically.Request(parameters=msgs))
-        if not r.result.successful:
-            raise ConfigError(r.result.reason or f'{node} refused the run\'s parameters')
-
     # ------------------------------------------------------------ lifecycle
     def change_state(self, node: str, transition: str, timeout: float = _SERVICE_WAIT_S) -> None:
         """A lifecycle transition ('activate', 'deactivate', ...); ConfigError when refused."""
