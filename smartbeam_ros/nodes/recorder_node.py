@@ -292,8 +292,8 @@ class RecorderNode:
             if client is None:
                 client = self._clients[name] = AsyncParameterClient(self.node, name)
             if client.services_are_ready():
-                self._asked[table_node] = (client.get_parameters(sorted(node_table(table_node))),
-                                           sorted(node_table(table_node)))
+                names = sorted(node_table(table_node))
+                self._asked[table_node] = (client.get_parameters(names), names)
         for table_node, (future, names) in list(self._asked.items()):
             if future.done():
                 del self._asked[table_node]
