@@ -38,17 +38,24 @@ def _qos():
     return replay_qos(10)  # reliable, keep-last 10: the default publisher profile
 
 
-def echo_main(argv=None) -> int:
-    """The echo side of the ping-pong (run as a separate process)."""
+def echo_main(path: str = 'executor') -> int:
+    """The echo side of the ping-pong (run as a separate process), on ``path``: 'executor'
+    (rclpy.spin) or 'waitset' (nodes.common.FastSpinner, the nodes' own path)."""
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from std_msgs.msg import Float64MultiArray
     rclpy.init()
     node = rclpy.create_node('smartbeam_bench_echo')
     pub = node.create_publisher(Float64MultiArray, PONG, _qos())
-    node.create_subscription(Float64MultiArray, PING, pub.publish, _qos())
+    sub = node.create_subscription(Float64MultiArray, PING, pub.publish, _qos())
     try:
-        rclpy.spin(node)
+        if path == 'waitset':
+            from .nodes.common import FastSpinner
+            with FastSpinner(node, [sub]) as spinner:
+                while rclpy.ok():
+                    spinner.spin_once(0.1)
+        else:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -57,24 +64,35 @@ def echo_main(argv=None) -> int:
     return 0
 
 
-def ping_pong(n: int = 5000, env=None) -> dict:
+def ping_pong(n: int = 5000, env=None, path: str = 'waitset') -> dict:
+    """Round trips between two processes, both on ``path`` ('waitset': the wait-set loop the
+    graph's nodes use, nodes.common.FastSpinner; 'executor': rclpy's SingleThreadedExecutor
+    through spin_once)."""
     import numpy as np
     import rclpy
     from std_msgs.msg import Float64MultiArray
-    echo = subprocess.Popen([sys.executable, '-m', 'smartbeam_ros.bench', 'echo'], env=env,
+    echo = subprocess.Popen([sys.executable, '-m', 'smartbeam_ros.bench', 'echo', path], env=env,
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
+    spinner = node = None
     try:
         rclpy.init()
         node = rclpy.create_node('smartbeam_bench_ping')
         got = []
         pub = node.create_publisher(Float64MultiArray, PING, _qos())
-        node.create_subscription(Float64MultiArray, PONG, lambda m: got.append(time.perf_counter_ns()),
-                                 _qos())
+        sub = node.create_subscription(Float64MultiArray, PONG,
+                                       lambda m: got.append(time.perf_counter_ns()), _qos())
+        if path == 'waitset':
+            from .nodes.common import FastSpinner
+            spinner = FastSpinner(node, [sub])
+            spin_once = spinner.spin_once
+        else:
+            def spin_once(timeout):
+                rclpy.spin_once(node, timeout_sec=timeout)
         deadline = time.monotonic() + 30
         while (pub.get_subscription_count() < 1 or node.count_publishers(PONG) < 1) \
                 and time.monotonic() < deadline:
-            rclpy.spin_once(node, timeout_sec=0.05)
+            spin_once(0.05)
         msg = Float64MultiArray(data=[1.0, 2.0])
         rtt = np.zeros(n)
         # warm-up round trips are not counted
@@ -83,19 +101,22 @@ def ping_pong(n: int = 5000, env=None) -> dict:
             before = len(got)
             pub.publish(msg)
             while len(got) == before:
-                rclpy.spin_once(node, timeout_sec=1.0)
+                spin_once(1.0)
                 if time.perf_counter_ns() - start > 5e9:
-                    raise RuntimeError('ping-pong: echo did not answer within 5 s')
+                    raise RuntimeError(f'ping-pong ({path}): echo did not answer within 5 s')
             if i == 0:
                 t0 = start
             if i >= 0:
                 rtt[i] = (got[-1] - start) / 1e3
         total = (time.perf_counter_ns() - t0) / 1e9
-        node.destroy_node()
-        rclpy.try_shutdown()
-        return {'round_trips': n, 'round_trips_per_s': n / total,
+        return {'path': path, 'round_trips': n, 'round_trips_per_s': n / total,
                 'rtt_us_p50': float(np.percentile(rtt, 50)), 'rtt_us_p99': float(np.percentile(rtt, 99))}
     finally:
+        if spinner is not None:
+            spinner.destroy()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
         echo.terminate()
         try:
             echo.wait(timeout=5)
@@ -434,4 +455,4 @@ def format_results(r: dict) -> str:
 
 if __name__ == '__main__':
     if len(sys.argv) > 1 and sys.argv[1] == 'echo':
-        sys.exit(echo_main())
+        sys.exit(echo_main(sys.argv[2] if len(sys.argv) > 2 else 'executor'))

@@ -249,20 +249,25 @@ def node_parameters(cfg: RunConfig, out_dir: str, run_id: str, allow_unstable: b
     # Real time must never block on a slow or dead subscriber: bounded queues (qos.realtime_depth).
     from .qos import realtime_depth
     qos_depth = 0 if lockstep else realtime_depth(cfg.sample_rate)
-    # In real time the loop (plant, controller and the force) gets SCHED_FIFO where the machine
-    # allows it, so the recorder and the rest of the machine cannot delay a command or a force.
-    priority = 0 if lockstep else realtime_priority
+    # The loop's critical path gets SCHED_FIFO where the machine allows it, so the recorder and
+    # the rest of the machine never preempt it: plant and controller in both modes (in lockstep
+    # each step waits on them alone; measured 1.7x the steps/s on 2 cores), the force in real
+    # time only (in lockstep it is sent ahead, off the critical path).
+    priority = realtime_priority
+    force_priority = 0 if lockstep else realtime_priority
     plant_model = {k: v for k, v in cfg.plant.items() if k in MODEL_PARAMS}
     return {
         PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.2, 'run_id': run_id,
                      'use_sim_time': False, 'qos_depth': qos_depth, 'realtime_priority': priority},
-        CONTROLLER_NODE: {'use_sim_time': lockstep, 'qos_depth': qos_depth,
+        # Only the recorder keeps simulated time (its receive times); the controller and the
+        # force need no /clock of rclpy's own, one delivery less per step each.
+        CONTROLLER_NODE: {'use_sim_time': False, 'qos_depth': qos_depth,
                           'realtime_priority': priority,
                           # the run-time stability guard checks on the plant, as the start-up check
                           'stability.plant_model': json.dumps(plant_model),
                           'stability.allow_unstable': bool(allow_unstable)},
-        DISTURBANCE_NODE: {'use_sim_time': lockstep, 'trigger': 'clock' if lockstep else 'timer',
-                           'qos_depth': qos_depth, 'realtime_priority': priority},
+        DISTURBANCE_NODE: {'use_sim_time': False, 'trigger': 'clock' if lockstep else 'timer',
+                           'qos_depth': qos_depth, 'realtime_priority': force_priority},
         RECORDER_NODE: {'use_sim_time': lockstep, 'output': os.path.abspath(out_dir),
                         'run_config': json.dumps(run_config), 'qos_depth': qos_depth},
     }

@@ -17,7 +17,7 @@ import threading
 import time
 from dataclasses import dataclass
 
-from .locations import check_domain_id, find_executable
+from .locations import check_domain_id, find_executable, with_fastdds_profile
 
 
 def _die_with_parent() -> None:
@@ -38,6 +38,7 @@ def ros_env(domain_id: int | None = None) -> dict[str, str]:
     if domain_id is not None:
         env['ROS_DOMAIN_ID'] = str(check_domain_id(domain_id))
     env.setdefault('PYTHONUNBUFFERED', '1')
+    with_fastdds_profile(env)
     return env
 
 

@@ -88,6 +88,22 @@ def config_dir() -> str:
                       'package nor share/smartbeam_ros/config on AMENT_PREFIX_PATH)')
 
 
+FASTDDS_PROFILE_VARS = ('FASTDDS_DEFAULT_PROFILES_FILE', 'FASTRTPS_DEFAULT_PROFILES_FILE')
+
+
+def with_fastdds_profile(env) -> None:
+    """Give ``env`` (a dict, or os.environ) the project's Fast DDS profile (config/fastdds.xml:
+    20 ms heartbeats) unless it names a profile of its own."""
+    if any(env.get(name) for name in FASTDDS_PROFILE_VARS):
+        return
+    try:
+        path = os.path.join(config_dir(), 'fastdds.xml')
+    except ConfigError:
+        return
+    if os.path.isfile(path):
+        env['FASTDDS_DEFAULT_PROFILES_FILE'] = path
+
+
 def preset_names(prefix: str, dirs=()) -> list[str]:
     """Names of the ``<prefix><name>.yaml`` files in ``dirs`` and the config directory."""
     names = set()

@@ -143,6 +143,11 @@ DISTURBANCE_LOOP_PARAMS = spec_table([
     ParamSpec('trigger', 'clock', 'string',
               'clock: one value per /clock tick (lockstep); timer: own wall-clock timer (real time)',
               choices=('clock', 'timer')),
+    ParamSpec('lookahead', 64, 'int',
+              'trigger clock: h(t_k) is published up to this many samples ahead of the newest '
+              "/clock (the force does not depend on the beam, so the plant never waits for it), "
+              "never past a hold of the plant's run; 0 answers each tick with its own sample",
+              'samples', low=0, high=10000),
     ParamSpec('realtime_lead', 0.2, 'double',
               "trigger timer: h(t_k) is published this long before sample k is due on the plant's "
               'clock, so a disturbance node scheduled late by less than that still acts on time; a '

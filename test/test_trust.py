@@ -328,6 +328,53 @@ def test_nothing_lost_in_lockstep_with_cpu_hogs(tmp_path, ros_domain):
     assert_bag_equals_oracle(tmp_path / 'b', cfg)
 
 
+# ------------------------------------------------------------------ back-pressure in lockstep
+def _backpressure(role: str, n: int, domain: int) -> tuple[dict, dict]:
+    """A keep-all publisher (``role``) and a reader that is stopped (SIGSTOP) while the first
+    samples go out and resumed 1.5 s later: (publisher's account, reader's account)."""
+    import threading
+    from smartbeam_ros.graph import ros_env
+    peer = os.path.join(os.path.dirname(__file__), 'backpressure_peer.py')
+    env = ros_env(domain)
+    reader = subprocess.Popen([sys.executable, peer, 'reader', str(n)], env=env, stdout=subprocess.PIPE,
+                              text=True)
+    pub = subprocess.Popen([sys.executable, peer, role, str(n)], env=env, stdin=subprocess.PIPE,
+                           stdout=subprocess.PIPE, text=True)
+    resume = threading.Timer(1.5, lambda: os.kill(reader.pid, signal.SIGCONT))
+    try:
+        assert pub.stdout.readline().strip() == 'ready'
+        os.kill(reader.pid, signal.SIGSTOP)
+        resume.start()
+        pub.stdin.write('go\n')
+        pub.stdin.flush()
+        sent = json.loads(pub.stdout.readline())
+        if sent['failure'] is not None:
+            return sent, {}   # the reader would wait for samples that are gone
+        resume.join()
+        return sent, json.loads(reader.stdout.readline() or '{}')
+    finally:
+        resume.cancel()
+        for p in (pub, reader):
+            try:
+                os.kill(p.pid, signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+            p.kill()
+            p.wait()
+
+
+def test_a_lockstep_publisher_waits_for_a_stopped_reader_instead_of_dropping(ros_domain):
+    """Keep-all history fills with samples a reader has not acknowledged (5000 in Fast DDS);
+    rclpy's bare publish then fails and the sample is gone (the fault, shown first); the
+    nodes' publisher waits for room and loses nothing (the reader counts every sample)."""
+    n = 6000
+    sent, _ = _backpressure('raw', n, ros_domain)
+    assert sent['failure'] is not None and sent['sent'] < n, sent
+    sent, got = _backpressure('tagged', n, ros_domain)
+    assert sent == {'sent': n, 'failure': None, 'dropped': 0}
+    assert got == {'received': n, 'in_order': True}
+
+
 # ------------------------------------------------------------------ a full disk
 def _unshare_ok() -> str | None:
     probe = subprocess.run(['unshare', '-m', 'sh', '-c', 'mkdir -p /tmp/.sb_probe && mount -t tmpfs -o '

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
 
@@ -51,6 +52,9 @@ def _interrupt(signum, frame):
 def main(argv=None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
+    # This process's own ROS nodes (graph clients, estop, param) get the graph's profile too.
+    from ..locations import with_fastdds_profile
+    with_fastdds_profile(os.environ)
     import threading
     previous = {}
     if threading.current_thread() is threading.main_thread():

@@ -8,8 +8,14 @@ wall-clock time of sample 0 come from the plant's latched 'running' status;
 nothing is published before it, and publishing stops when the plant's run
 ends.
 
-trigger = clock (lockstep): one value per /clock tick of the plant, for the
-sample whose time the tick carries. trigger = timer (real time): h(t_k) is
+trigger = clock (lockstep): the /clock ticks of the plant pace the values.
+The force does not depend on the beam, so h(t_k) goes out ahead of the plant,
+up to ``lookahead`` samples past the newest tick (topped up in batches, half a
+look-ahead at a time), and the plant never waits for this node; the values
+stop short of the next hold the plant's 'running' status lists
+(``hold_before``), so a parameter change made during a hold takes effect
+exactly at the held sample. lookahead = 0 answers each tick with the value of
+its own sample. trigger = timer (real time): h(t_k) is
 published realtime_lead (200 ms) ahead of sample k on the plant's clock; the
 plant keeps the values by sample and applies h(k) at the tick that ends
 sample k, so a disturbance node that is scheduled late by less than that
@@ -66,6 +72,8 @@ class DisturbanceNode:
         self.plant = PeerFilter(topics.CLOCK, self.p['peers.plant'])
         self.clock_drops = Drops(node, topics.CLOCK)
         self.run: dict | None = None     # the plant's 'running' status
+        self._k_next = 0                 # the first sample whose value is not published yet
+        self._holds: list[int] = []      # the samples the plant holds before (lockstep)
         self._early: list[int] = []      # /clock ticks that arrived before it
         self._unnamed: list = []         # ticks of a publisher discovery has not named yet
         self.subs = []
@@ -89,6 +97,8 @@ class DisturbanceNode:
                 return   # the same run resumed after a hold: nothing starts again
             self.run = status
             self._k_next = 0
+            # A plant that does not list its holds has none this node could stop short of.
+            self._holds = sorted(int(k) for k in status.get('hold_before') or () if int(k) > 0)
             early, self._early = self._early, []
             for t_ns in early:  # ticks that came before the status did (topics are not ordered)
                 self._on_tick(t_ns)
@@ -134,7 +144,25 @@ class DisturbanceNode:
         if sample_time_ns(k, rate) != t_ns:
             self.clock_drops.drop(f'{t_ns} ns is not a sample time at {rate:g} Hz', 'not a sample')
             return
-        self._publish(k)
+        if k > self._k_next:
+            # The plant publishes sample k only after stepping on h(k - 1): a tick ahead of the
+            # values sent is not of this run (a late one of the run before, or a foreign clock).
+            self.clock_drops.drop(f'tick for sample {k} before h({self._k_next}) was sent', 'ahead')
+            return
+        lookahead = self.p['lookahead']
+        if self._k_next - k > lookahead // 2:
+            return   # still far enough ahead: top up in batches, not one value per tick
+        last = k + lookahead
+        hold = next((h for h in self._holds if h > k), None)
+        if hold is not None:
+            last = min(last, hold - 1)   # the held sample goes out after the hold's changes
+        n = self.run.get('n_steps')
+        if n is not None:
+            last = min(last, int(n) - 1)
+        # The plant takes every sample exactly once and in order: from the first not sent.
+        while self._k_next <= last and self.run is not None:
+            self._publish(self._k_next)
+            self._k_next += 1
 
     def _refresh_peers(self):
         now = time.monotonic()

@@ -52,7 +52,7 @@ from ..steps import LockstepInput, RealtimeLoopStats, Refused, StepError
 from .common import STOP_REASON, FastSpinner, apply_realtime_priority, run_node, running
 from .estop import EmergencyStop
 from .parameters import install_validator, make_node
-from .tagged import Held, TaggedInput, TaggedPublisher
+from .tagged import Held, TaggedInput, TaggedPublisher, publish_reliably
 
 SUMMARY = ('Galerkin modal beam with piezo patches: publishes sensor voltages and the modal '
            'state, applies actuator voltages and the disturbance (lockstep or real time).')
@@ -103,6 +103,7 @@ class PlantNode:
         self.applied_pub = TaggedPublisher(node, topics.APPLIED,
                                            topics.layout(topics.APPLIED, n_actuators=self.Na), qos)
         self.clock_pub = node.create_publisher(Clock, topics.CLOCK, qos) if self.lockstep else None
+        self._keep_all = self.lockstep and not p['qos_depth']   # data_qos: keep-all
         self._clock_msg = Clock()
         self.status_pub = node.create_publisher(String, topics.PLANT_STATUS, latched_qos())
         self._String = String
@@ -145,6 +146,7 @@ class PlantNode:
         self._held_at = 0.0
         self._running_body: dict = {}
         self.k = 0
+        self._applied = None     # (applied voltage, k) of the sample just stepped, to publish
         self.done = False
         self.final: dict | None = None
         self.act = TaggedInput(self.node, topics.ACTUATOR, self.Na, p['peers.controller'])
@@ -295,23 +297,41 @@ class PlantNode:
         # The sensor goes first: it starts the controller, the critical path.
         self.sensor_pub.publish(self.plant.sensor_voltages(), k, run)
         self.rt.published(k, time.monotonic_ns())
+        self._publish_rest()
+
+    def _publish_rest(self):
+        """What only the recorder (and a live view) reads: after the sensor, off the critical
+        path: the applied voltage of the sample just stepped, /clock and the modal state."""
+        if self._applied is not None:
+            self.applied_pub.publish(*self._applied, self.run)
+            self._applied = None
+        k = self.k
         if self.clock_pub is not None:
             t_ns = sample_time_ns(k, self.rate)
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
-            self.clock_pub.publish(self._clock_msg)
-        self.state_pub.publish(self.plant.x, k, run)
+            error = publish_reliably(self.clock_pub, self._clock_msg, self._keep_all)
+            if error:
+                self._safe_stop('failed', f'{topics.CLOCK} for sample {k} could not be published '
+                                f'({error})')
+        self.state_pub.publish(self.plant.x, k, self.run)
         self._last_publish = time.monotonic()
 
     def _advance(self, v_a, h) -> bool:
-        """Step sample k -> k+1; False when the run ended (divergence)."""
+        """Step sample k -> k+1; False when the run ended (divergence). The applied voltage of
+        sample k goes out after the next sample's sensor (or at once when no sample follows)."""
         v_app = self.plant.advance(np.asarray(v_a, dtype=float), h)
-        self.applied_pub.publish(v_app, self.k, self.run)
+        self._applied = (v_app, self.k)
         self.k += 1
         why = self.plant.diverged()
         if why:
             self._safe_stop('failed', f'diverged at step {self.k}: {why}')
             return False
         return True
+
+    def _flush_applied(self):
+        if self._applied is not None:
+            self.applied_pub.publish(*self._applied, self.run)
+            self._applied = None
 
     def _try_advance(self):
         while not self.done and self.holding is None:
@@ -324,6 +344,7 @@ class PlantNode:
                 return
             self._report_progress()
             if self.k in self.holds and self.p['release'] < self.k:
+                self._flush_applied()
                 self._hold()
                 return
             self._publish_sample()
@@ -392,6 +413,8 @@ class PlantNode:
     def _finish(self, state: str, reason: str = '', **extra):
         if self.done:
             return
+        if self.node.context.ok():
+            self._flush_applied()   # the last sample stepped has its applied voltage too
         self.done = True
         body = dict(extra)
         if reason:
@@ -509,7 +532,9 @@ class PlantNode:
         t0_wall = time.time_ns() + (start_mono - time.monotonic_ns())
         self._t0_ns = start_mono
         self._running_body = dict(t0_wall_ns=t0_wall, start_wall_ns=time.time_ns(), modes=self.N,
-                                  sensors=self.Ns, actuators=self.Na)
+                                  sensors=self.Ns, actuators=self.Na,
+                                  # a disturbance sending ahead stops short of these
+                                  hold_before=sorted(self.holds))
         self._status('running', **self._running_body)
         self._loop_started = time.monotonic()
         self.node.get_logger().info(f'graph connected; run {self.run}: {self.p["mode"]} at {self.rate:g} Hz'

@@ -28,28 +28,47 @@ class Held(Exception):
     """A message kept until discovery says whose publisher sent it (TaggedInput.released)."""
 
 
+_BACKPRESSURE_TRIES = 50   # a keep-all write blocks up to 100 ms each (Fast DDS max_blocking_time)
+
+
+def publish_reliably(pub, msg, keep_all: bool) -> str | None:
+    """Publish ``msg``; on a keep-all (lockstep) publisher whose history is full of samples a
+    reader has not acknowledged yet, wait for room instead of dropping the sample (the
+    back-pressure keep-all stands for), at most about 5 s. None when sent, else why not;
+    a shut-down context raises."""
+    import rclpy
+    error = None
+    for _ in range(_BACKPRESSURE_TRIES if keep_all else 1):
+        try:
+            pub.publish(msg)
+            return None
+        except Exception as exc:  # rclpy raises RCLError when the middleware refuses
+            if not rclpy.ok():
+                raise
+            error = str(exc).splitlines()[0][:80]
+    return error
+
+
 class TaggedPublisher:
     """Float64MultiArray with a fixed labelled layout plus the sample tag, built once."""
 
     def __init__(self, node, topic: str, dims, qos):
         from std_msgs.msg import Float64MultiArray
+        from rclpy.qos import HistoryPolicy
         from ..msgs import make_array
         self._msg = make_array([0.0] * dims[0][2], list(dims) + [(sample_label(0, ''), 1, 1)])
         self._tag = self._msg.layout.dim[-1]
         self._pub = node.create_publisher(Float64MultiArray, topic, qos)
+        self._keep_all = qos.history == HistoryPolicy.KEEP_ALL
         self.topic = topic
         self.failures = Drops(node, topic, what='could not publish on')
 
     def publish(self, values, k: int, run: str) -> None:
         self._msg.data = [float(v) for v in values]
         self._tag.label = sample_label(k, run)
-        try:
-            self._pub.publish(self._msg)
-        except Exception as exc:  # rclpy raises RCLError when the middleware refuses
-            import rclpy
-            if not rclpy.ok():
-                raise
-            self.failures.drop(f'publish failed: {str(exc).splitlines()[0][:80]}')
+        error = publish_reliably(self._pub, self._msg, self._keep_all)
+        if error:
+            self.failures.drop(f'publish of sample {k} failed: {error}')
 
     @property
     def publisher(self):
