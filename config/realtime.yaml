@@ -8,6 +8,7 @@ plant_node:
     mode: realtime
     qos_depth: 10000              # keep-last 10 s of samples: publishing never blocks
     realtime_priority: 20         # SCHED_FIFO where permitted (CAP_SYS_NICE), else a warning
+    cpu_dma_latency: 0            # CPUs kept out of idle states during a run (root), else a warning
     use_sim_time: false
 controller_node:
   ros__parameters:

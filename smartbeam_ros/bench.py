@@ -1,25 +1,36 @@
 """`smartbeam bench`: throughput and latency of the graph, measured in one run.
 
 1. transport baseline: bare rclpy ping-pong between two processes
-   (std_msgs/Float64MultiArray of 2 doubles, reliable, default executor,
-   spin_once loop), round trips per second and p50/p99 round-trip time;
+   (std_msgs/Float64MultiArray of 2 doubles, reliable) on the wait-set path
+   the graph's nodes use (``nodes.common.FastSpinner``, key ``ping_pong``:
+   what the ratios are taken to) and, beside it, on rclpy's executor
+   (``ping_pong_executor``); round trips per second, p50/p99 round-trip time;
 2. lockstep throughput of the full graph with recording (steps/s over the
    stepping loop, start-up excluded), and its ratio to the ping-pong rate;
 3. real-time mode at 1 kHz and 2 kHz: deadline-miss fraction and
-   p50/p99/max sensor-to-actuator latency, from the plant's own counters;
-4. the live view's cost: the 1 kHz real-time run again with live_node and a
+   p50/p99/max sensor-to-actuator latency, from the plant's own counters,
+   and the p99 against the ping-pong's p99; a run that is not complete
+   counts for nothing;
+4. the flood of the guarded-actuation issue: the 1 kHz run again while a
+   foreign node sends bad and plausible messages at 2 kHz on each input
+   topic (``flood_main``); the rise in deadline misses;
+5. the live view's cost: the 1 kHz real-time run again with live_node and a
    Foxglove WebSocket client subscribed to every channel (the client runs in
    this process, as the app would on this machine), right after the run
    without it; the rise in deadline misses in percentage points. More pairs
    (``live_pairs``) alternate without/with, since runs on a shared machine
    differ by more than the effect.
-5. (key ``batch``) the batched in-process engine of ``smartbeam sweep``:
+6. (key ``batch``) the batched in-process engine of ``smartbeam sweep``:
    run-steps per second for PD and PSMC+AAC, serially and on a Dask
    LocalCluster of 2 workers, and the scalar loop's steps per second.
-6. a graph that stays up: the start-up once, then the overhead of each run (every phase
+7. a graph that stays up: the start-up once, then the overhead of each run (every phase
    of the run protocol but the run and its analysis, docs/graph.md).
+8. start-up: a cold ``smartbeam run`` (a new process, as a user types it) to its
+   first sample; and the paper study (``smartbeam study``, as ``make study``
+   runs it) end to end.
 
-Ratios, not absolute numbers, are what compares across these shared machines.
+Ratios, not absolute numbers, are what compares across these shared machines;
+``targets`` says which of the performance issue's targets this run met.
 """
 from __future__ import annotations
 
@@ -125,6 +136,45 @@ def ping_pong(n: int = 5000, env=None, path: str = 'waitset') -> dict:
             echo.wait()
 
 
+FLOODED_TOPICS = ('/beam/actuator_voltage', '/beam/disturbance', '/beam/sensor_voltage')
+
+
+def flood_main(domain: int, seconds: float, rate_hz: float) -> int:
+    """A foreign node ('rogue') sending, at ``rate_hz`` on each input topic of the loop, NaN,
+    inf, empty, wrong-length and plausible but foreign messages (run as its own process)."""
+    import math
+    import rclpy
+    from std_msgs.msg import Float64MultiArray
+    from .msgs import make_array
+    from .qos import data_qos
+    rclpy.init(domain_id=domain)
+    node = rclpy.create_node('rogue')
+    pubs = [node.create_publisher(Float64MultiArray, t, data_qos(1000)) for t in FLOODED_TOPICS]
+    junk = [Float64MultiArray(data=[math.nan, 1.0]), Float64MultiArray(data=[math.inf]),
+            Float64MultiArray(data=[]), Float64MultiArray(data=[1.0, 2.0, 3.0]),
+            make_array([77.0, -77.0], [('x', 2, 2), ('k=0 run=x', 1, 1)])]
+    period, end, i = 1.0 / rate_hz, time.monotonic() + seconds, 0
+    try:
+        while time.monotonic() < end:
+            for p in pubs:
+                p.publish(junk[i % len(junk)])
+            i += 1
+            time.sleep(period)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def start_flood(domain: int, seconds: float, rate_hz: float = 2000.0, env=None):
+    """The flooding node as a process of its own (Popen); the caller ends it."""
+    return subprocess.Popen([sys.executable, '-m', 'smartbeam_ros.bench', 'flood', str(domain),
+                             str(seconds), str(rate_hz)], env=env, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+
+
 class LiveClient:
     """A Foxglove WebSocket client (websockets), subscribed to every channel the live view
     advertises, counting the frames it receives; runs in a thread of this process."""
@@ -202,16 +252,28 @@ class LiveClient:
 
 
 def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str,
-               live: bool = False, tag: str = '') -> dict:
+               live: bool = False, tag: str = '', flood: bool = False) -> dict:
     from .experiment import run_graph
+    from .graph import ros_env
     from .runconfig import build_run_config
     cfg = build_run_config(controller='pd', disturbance='sine', sample_rate=rate, duration=duration,
                            mode=mode)
     out = os.path.join(work, f'{mode}_{int(rate)}{tag}')
     client = LiveClient() if live else None
-    result = run_graph(cfg, out, domain_id=domain_id,
-                       live={'port': 0} if live else None,
-                       on_live=(lambda url: client.start(url)) if live else None)
+    # The flood runs from before the graph starts until after it ended (start-up included).
+    flooder = start_flood(domain_id, duration + 120.0, env=ros_env(domain_id)) if flood else None
+    try:
+        result = run_graph(cfg, out, domain_id=domain_id,
+                           live={'port': 0} if live else None,
+                           on_live=(lambda url: client.start(url)) if live else None)
+    finally:
+        if flooder is not None:
+            flooder.terminate()
+            try:
+                flooder.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                flooder.kill()
+                flooder.wait()
     stats = result.plant_stats or {}
     row = {'mode': mode, 'rate_hz': rate, 'duration_s': duration, 'ok': result.ok,
            'errors': result.errors, 'steps': stats.get('steps'),
@@ -223,6 +285,10 @@ def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str,
         row['steps_per_s'] = stats['steps'] / stats['loop_wall_s']
     if stats.get('realtime'):
         row.update(stats['realtime'])
+    if flood:
+        inputs = stats.get('inputs') or {}
+        row['flood_refused_foreign'] = {t: sum((inputs.get(t) or {}).get('foreign', {}).values())
+                                        for t in FLOODED_TOPICS[:2]}
     return row
 
 
@@ -340,31 +406,75 @@ def batch_throughput(runs: int = 2000, duration: float = 3.0, workers: int = 2,
     return out
 
 
+def _cli(args: list[str], env) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, '-m', 'smartbeam_ros.cli', *args], env=env,
+                          stdin=subprocess.DEVNULL, capture_output=True, text=True, timeout=900)
+
+
+def startup(domain_id: int, work: str, env) -> dict:
+    """A cold ``smartbeam run`` (a new process, lockstep, 0.5 s): from starting it to the source
+    timestamp of its first sample in the bag (the plant's wall clock at publishing sample 0)."""
+    from .bag import BagReader
+    from . import topics
+    out = os.path.join(work, 'startup')
+    t_start = time.time_ns()
+    p = _cli(['run', '--duration', '0.5', '--out', out, '--domain-id', str(domain_id), '--json'], env)
+    wall = (time.time_ns() - t_start) / 1e9
+    row = {'ok': p.returncode == 0, 'wall_s': wall}
+    if p.returncode != 0:
+        row['error'] = (p.stderr.strip().splitlines() or [f'exit {p.returncode}'])[-1]
+        return row
+    first = min(publish for _, _, _, publish in BagReader(out).messages([topics.SENSOR]))
+    row['to_first_sample_s'] = (first - t_start) / 1e9
+    return row
+
+
+def study_time(domain_id: int, work: str, env) -> dict:
+    """The paper study as ``make study`` runs it (through the graph), end to end."""
+    t0 = time.perf_counter()
+    p = _cli(['study', '--study', 'paper', '--out', os.path.join(work, 'study'),
+              '--domain-id', str(domain_id)], env)
+    row = {'ok': p.returncode == 0, 'wall_s': time.perf_counter() - t0}
+    if p.returncode != 0:
+        row['error'] = (p.stderr.strip().splitlines() or [f'exit {p.returncode}'])[-1]
+    return row
+
+
+def _complete(row: dict | None) -> bool:
+    """Only a run the reliability issue counts as complete counts for a target."""
+    return bool(row) and row.get('ok') is True
+
+
 def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=None,
               pingpong_n: int = 5000, live_pairs: int = 1, graph: bool = True,
-              batch_runs: int = 2000) -> dict:
+              batch_runs: int = 2000, study: bool = True) -> dict:
     from .graph import ros_env
     env = ros_env(domain_id)
-    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE',) if k in env})
-    if domain_id is not None:
-        os.environ['ROS_DOMAIN_ID'] = str(domain_id)
-    results = {'machine': {'cpus': os.cpu_count()}}
+    # This process's own nodes (the ping side, the live client's graph) get what the graph gets.
+    os.environ.update({k: env[k] for k in ('ROS_AUTOMATIC_DISCOVERY_RANGE',
+                                            'FASTDDS_DEFAULT_PROFILES_FILE') if k in env})
+    if domain_id is None:
+        domain_id = int(env.get('ROS_DOMAIN_ID') or 0)
+    os.environ['ROS_DOMAIN_ID'] = env['ROS_DOMAIN_ID'] = str(domain_id)
+    results = {'machine': {'cpus': os.cpu_count(), 'load_average_1min_at_start': os.getloadavg()[0]}}
     results['batch'] = batch = batch_throughput(batch_runs)
-    results['targets'] = {}
+    targets = results['targets'] = {}
     for c in ('pd', 'psmc_aac'):
-        results['targets'][f'batch {c} run-steps/s >= 1e6 (serial)'] = \
-            batch[c]['serial_run_steps_per_s'] >= 1e6
-        results['targets'][f'batch {c} run-steps/s >= 1e6 (LocalCluster(2))'] = \
+        targets[f'batch {c} run-steps/s >= 1e6 (serial)'] = batch[c]['serial_run_steps_per_s'] >= 1e6
+        targets[f'batch {c} run-steps/s >= 1e6 (LocalCluster(2))'] = \
             batch[c]['local_cluster_2_run_steps_per_s'] >= 1e6
     if not graph:
         return results
-    results['ping_pong'] = ping_pong(pingpong_n, env)
+    results['ping_pong'] = pp = ping_pong(pingpong_n, env, 'waitset')
+    results['ping_pong_executor'] = ping_pong(pingpong_n, env, 'executor')
     with tempfile.TemporaryDirectory(prefix='smartbeam_bench_') as work:
         lock = _graph_run('lockstep', 1000.0, lockstep_steps / 1000.0, domain_id, work)
         results['lockstep'] = lock
         if lock.get('steps_per_s'):
-            lock['ratio_to_ping_pong'] = lock['steps_per_s'] / results['ping_pong']['round_trips_per_s']
+            lock['ratio_to_ping_pong'] = lock['steps_per_s'] / pp['round_trips_per_s']
         rt1 = _graph_run('realtime', 1000.0, realtime_s, domain_id, work)
+        # The flood's cost, right after the clean run: the same run with a foreign node flooding.
+        flooded = _graph_run('realtime', 1000.0, realtime_s, domain_id, work, tag='_flood', flood=True)
         # The live view's cost: the same run with live_node and a subscribed client, right after.
         pairs = [(rt1, _graph_run('realtime', 1000.0, realtime_s, domain_id, work, live=True,
                                   tag='_live'))]
@@ -372,23 +482,57 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
             pairs.append((_graph_run('realtime', 1000.0, realtime_s, domain_id, work, tag=f'_{i}'),
                           _graph_run('realtime', 1000.0, realtime_s, domain_id, work, live=True,
                                      tag=f'_live{i}')))
-        results['realtime'] = [rt1, _graph_run('realtime', 2000.0, realtime_s, domain_id, work)]
+        rt2 = _graph_run('realtime', 2000.0, realtime_s, domain_id, work)
+        results['realtime'] = [rt1, rt2]
+        for row in results['realtime']:
+            if row.get('latency_us_p99') is not None:
+                row['p99_ratio_to_ping_pong_p99'] = row['latency_us_p99'] / pp['rtt_us_p99']
+        results['flood'] = {
+            'clean': _live_row(rt1), 'flooded': _live_row(flooded),
+            'refused_foreign': flooded.get('flood_refused_foreign'),
+            'miss_increase_pp': (100.0 * (flooded['deadline_miss_fraction'] - rt1['deadline_miss_fraction'])
+                                 if _complete(rt1) and _complete(flooded) else None)}
         results['live_view'] = live_view_effect(pairs)
         results['persistent_graph'] = persistent_graph(domain_id, work)
-    results['targets'].update({
-        'lockstep_steps_per_s >= 2000': (lock.get('steps_per_s') or 0) >= 2000,
-        'lockstep ratio >= 0.6': (lock.get('ratio_to_ping_pong') or 0) >= 0.6,
-        'realtime 1 kHz deadline misses <= 0.5 %':
-            (results['realtime'][0].get('deadline_miss_fraction', 1.0) <= 0.005),
-        'realtime 1 kHz p99 latency <= 1 ms':
-            (results['realtime'][0].get('latency_us_p99', 1e9) <= 1000.0),
-        'persistent graph overhead per run <= 0.5 s':
-            (results['persistent_graph'].get('overhead_s_max') or 1e9) <= 0.5,
+        results['startup'] = startup(domain_id, work, env)
+        if study:
+            results['study'] = study_time(domain_id, work, env)
+    lock_rate = lock.get('steps_per_s') or 0 if _complete(lock) else 0
+    fl, lv, pg, su = results['flood'], results['live_view'], results['persistent_graph'], results['startup']
+    targets.update({
+        'lockstep steps/s >= 2500': lock_rate >= 2500,
+        'lockstep >= 0.8 x the wait-set ping-pong rate':
+            _complete(lock) and (lock.get('ratio_to_ping_pong') or 0) >= 0.8,
+        'realtime 1 kHz deadline misses <= 0.2 %':
+            _complete(rt1) and rt1.get('deadline_miss_fraction', 1.0) <= 0.002,
+        'realtime 1 kHz p99 latency <= 1.1 x the ping-pong p99':
+            _complete(rt1) and (rt1.get('p99_ratio_to_ping_pong_p99') or 1e9) <= 1.1,
+        'realtime 2 kHz deadline misses <= 2 %':
+            _complete(rt2) and rt2.get('deadline_miss_fraction', 1.0) <= 0.02,
+        'flood: 1 kHz deadline misses rise <= 1 percentage point':
+            fl['miss_increase_pp'] is not None and fl['miss_increase_pp'] <= 1.0,
         'live view: 1 kHz deadline misses rise <= 0.3 percentage points with a client (mean of the pairs)':
-            (results['live_view']['client_subscribed']
-             and results['live_view']['mean_miss_increase_pp'] is not None
-             and results['live_view']['mean_miss_increase_pp'] <= 0.3),
+            (lv['client_subscribed'] and lv['mean_miss_increase_pp'] is not None
+             and lv['mean_miss_increase_pp'] <= 0.3),
+        'persistent graph overhead per run <= 0.5 s': (pg.get('overhead_s_max') or 1e9) <= 0.5,
+        'cold smartbeam run to the first sample <= 3 s':
+            su['ok'] and su.get('to_first_sample_s', 1e9) <= 3.0,
     })
+    if study:
+        targets['paper study (make study) <= 20 s'] = results['study']['ok'] and results['study']['wall_s'] <= 20.0
+    # A measurement made of runs that did not complete is no measurement: say which.
+    incomplete = [name for name, row in (('lockstep', lock), ('realtime 1 kHz', rt1),
+                                         ('realtime 1 kHz flooded', flooded), ('realtime 2 kHz', rt2))
+                  if not _complete(row)]
+    incomplete += [f'live view pair {i + 1}' for i, (a, b) in enumerate(pairs)
+                   if not (_complete(a) and _complete(b))]
+    if not pg.get('all_ok'):
+        incomplete.append('graph that stays up')
+    if not su['ok']:
+        incomplete.append('start-up run')
+    if study and not results['study']['ok']:
+        incomplete.append('paper study')
+    results['incomplete'] = incomplete
     return results
 
 
@@ -409,18 +553,34 @@ def format_results(r: dict) -> str:
         lines += [f"target {name}: {'met' if ok else 'MISSED'}" for name, ok in r['targets'].items()]
         return '\n'.join(lines)
     pp, lock = r['ping_pong'], r['lockstep']
-    lines += [
-        f"ping-pong (2 processes): {pp['round_trips_per_s']:.0f} round trips/s, "
-        f"rtt p50 {pp['rtt_us_p50']:.0f} us, p99 {pp['rtt_us_p99']:.0f} us",
-        f"lockstep graph with recording: {lock.get('steps_per_s', float('nan')):.0f} steps/s "
-        f"({lock.get('steps')} steps), ratio to ping-pong {lock.get('ratio_to_ping_pong', float('nan')):.2f}",
-    ]
+    nan = float('nan')
+    lines.insert(0, f"machine: {r['machine']['cpus']} CPUs, load average "
+                    f"{r['machine']['load_average_1min_at_start']:.1f} at the start")
+    for key, what in (('ping_pong', 'wait set, the baseline'), ('ping_pong_executor', "rclpy's executor")):
+        p = r[key]
+        lines.append(f"ping-pong, 2 processes ({what}): {p['round_trips_per_s']:.0f} round trips/s, "
+                     f"rtt p50 {p['rtt_us_p50']:.0f} us, p99 {p['rtt_us_p99']:.0f} us")
+    lines.append(
+        f"lockstep graph with recording: {lock.get('steps_per_s') or nan:.0f} steps/s "
+        f"({lock.get('steps')} steps), ratio to ping-pong {lock.get('ratio_to_ping_pong') or nan:.2f}"
+        + ('' if lock.get('ok') else ' - NOT COMPLETE'))
     for rt in r['realtime']:
         lines.append(
             f"realtime {rt['rate_hz']:.0f} Hz for {rt['duration_s']:g} s: deadline misses "
-            f"{100 * rt.get('deadline_miss_fraction', float('nan')):.2f} %, latency p50 "
-            f"{rt.get('latency_us_p50', float('nan')):.0f} us, p99 {rt.get('latency_us_p99', float('nan')):.0f} us, "
-            f"max {rt.get('latency_us_max', float('nan')):.0f} us, watchdog trips {rt.get('watchdog_trips')}")
+            f"{100 * rt.get('deadline_miss_fraction', nan):.2f} %, latency p50 "
+            f"{rt.get('latency_us_p50', nan):.0f} us, p99 {rt.get('latency_us_p99', nan):.0f} us "
+            f"({rt.get('p99_ratio_to_ping_pong_p99') or nan:.2f} x the ping-pong p99), "
+            f"max {rt.get('latency_us_max', nan):.0f} us, watchdog trips {rt.get('watchdog_trips')}"
+            + ('' if rt.get('ok') else ' - NOT COMPLETE'))
+    fl = r.get('flood')
+    if fl:
+        c, f = fl['clean'], fl['flooded']
+        lines.append(
+            f"flood (a foreign node, 2 kHz of bad messages per input topic), realtime 1 kHz: deadline misses "
+            f"{100 * (c.get('deadline_miss_fraction') or nan):.2f} % clean, "
+            f"{100 * (f.get('deadline_miss_fraction') or nan):.2f} % flooded "
+            f"(refused as foreign: {fl.get('refused_foreign')}): "
+            + ('-' if fl['miss_increase_pp'] is None else f"{fl['miss_increase_pp']:+.2f} percentage points"))
     pg = r.get('persistent_graph')
     if pg:
         phases = {}
@@ -448,11 +608,24 @@ def format_results(r: dict) -> str:
             lines.append('  pairs: ' + ', '.join('-' if p['miss_increase_pp'] is None
                                                  else f"{p['miss_increase_pp']:+.2f}" for p in lv['pairs'])
                          + f" pp; mean {lv['mean_miss_increase_pp']:+.2f} pp")
+    su = r.get('startup')
+    if su:
+        lines.append(f"start-up: cold smartbeam run to its first sample "
+                     f"{su.get('to_first_sample_s') or nan:.2f} s (the whole 0.5 s run {su['wall_s']:.2f} s)"
+                     + ('' if su['ok'] else f" - FAILED: {su.get('error')}"))
+    st = r.get('study')
+    if st:
+        lines.append(f"paper study through the graph: {st['wall_s']:.1f} s"
+                     + ('' if st['ok'] else f" - FAILED: {st.get('error')}"))
     for name, ok in r['targets'].items():
         lines.append(f"target {name}: {'met' if ok else 'MISSED'}")
+    if r.get('incomplete'):
+        lines.append('NOT COMPLETE (their numbers are not measurements): ' + ', '.join(r['incomplete']))
     return '\n'.join(lines)
 
 
 if __name__ == '__main__':
     if len(sys.argv) > 1 and sys.argv[1] == 'echo':
         sys.exit(echo_main(sys.argv[2] if len(sys.argv) > 2 else 'executor'))
+    if len(sys.argv) == 5 and sys.argv[1] == 'flood':
+        sys.exit(flood_main(int(sys.argv[2]), float(sys.argv[3]), float(sys.argv[4])))

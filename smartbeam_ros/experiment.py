@@ -258,7 +258,10 @@ def node_parameters(cfg: RunConfig, out_dir: str, run_id: str, allow_unstable: b
     plant_model = {k: v for k, v in cfg.plant.items() if k in MODEL_PARAMS}
     return {
         PLANT_NODE: {'wait_for_recorder': True, 'progress_interval': 0.2, 'run_id': run_id,
-                     'use_sim_time': False, 'qos_depth': qos_depth, 'realtime_priority': priority},
+                     'use_sim_time': False, 'qos_depth': qos_depth, 'realtime_priority': priority,
+                     # real time: CPUs that never halt during the run (0.7 % instead of 15-30 %
+                     # deadline misses at 1 kHz on this VM); lockstep gains nothing from it
+                     'cpu_dma_latency': -1 if lockstep else 0},
         # Only the recorder keeps simulated time (its receive times); the controller and the
         # force need no /clock of rclpy's own, one delivery less per step each.
         CONTROLLER_NODE: {'use_sim_time': False, 'qos_depth': qos_depth,

@@ -85,6 +85,12 @@ PLANT_LOOP_PARAMS = spec_table([
     ParamSpec('run_id', '', 'string',
               'Run id carried in every sample tag (letters, digits, _ and -); empty: a new random id',
               ),
+    ParamSpec('cpu_dma_latency', -1, 'int',
+              'Real time: while a run is in progress, ask the kernel (/dev/cpu_dma_latency, as '
+              'cyclictest does) to keep every CPU out of idle states that take longer than this '
+              'to wake from; 0 keeps them polling (on this VM a woken CPU ran the loop 5-10x '
+              'slower); -1: leave the system as it is. Needs write access to /dev/cpu_dma_latency '
+              '(root), else a warning', 'us', low=-1, high=10000),
     ParamSpec('max_command_age', 2, 'int',
               'Real time: a command is applied only while the sample it answers is at most this '
               'many samples old; older ones are refused (counted as late) and a held command that '
@@ -109,7 +115,8 @@ PLANT_ADJUSTABLE = frozenset({'step_timeout', 'watchdog_timeout', 'progress_inte
                               'hold_timeout'})
 # A run's own settings: a graph that stays up takes each run's values between runs.
 PLANT_BETWEEN_RUNS = frozenset({'duration', 'run_id', 'hold_before', 'wait_for_recorder',
-                                'start_timeout', 'start_settle', 'ack_timeout', 'max_command_age'})
+                                'start_timeout', 'start_settle', 'ack_timeout', 'max_command_age',
+                                'cpu_dma_latency'})
 RECORDER_BETWEEN_RUNS = frozenset({'output', 'run_config', 'chunk_size', 'chunk_duration'})
 
 

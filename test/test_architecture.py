@@ -124,7 +124,10 @@ def test_nothing_outside_cli_imports_cli():
 
 
 def test_library_code_does_not_import_the_nodes():
-    bad = {name: sorted(m for m in project_parts(imp) if top(m) == 'nodes')
+    # bench measures the nodes' own wait-set path (its ping-pong baseline), and only that
+    allowed = {'bench': {'nodes.common'}}
+    bad = {name: sorted(m for m in project_parts(imp) if top(m) == 'nodes'
+                        and m not in allowed.get(name, ()))
            for name, imp in GRAPH.items() if top(name) not in ('nodes', 'cli')}
     assert not {k: v for k, v in bad.items() if v}
 

@@ -204,3 +204,96 @@ def test_help_lists_parameters_without_ros(tmp_path):
     for exe in ('plant_node', 'controller_node', 'disturbance_node', 'recorder_node', 'replay_node'):
         out = subprocess.run([find_executable(exe), '--help'], capture_output=True, text=True, timeout=60)
         assert out.returncode == 0 and 'parameters:' in out.stdout, out.stderr
+
+
+def test_disturbance_sends_ahead_of_the_clock_but_never_past_a_hold(tester, ros_domain, tmp_path):
+    """Lockstep: from the tick of sample 0 the force goes out for samples 0 .. lookahead (20),
+    stopping short of the plant's hold at 15; after the tick of the held sample (the plant
+    resumed) the next values carry a parameter change made during the hold, from sample 15 on.
+    Each value is h(t_k) of disturbance.Disturbance, each sample exactly once, in order."""
+    from rosgraph_msgs.msg import Clock
+    from std_msgs.msg import Float64MultiArray, String
+    from smartbeam_ros.disturbance import Disturbance
+    from smartbeam_ros.qos import data_qos, latched_qos
+    from smartbeam_ros.simulation import sample_time_ns
+    sine = {'disturbance.type': 'sine', 'disturbance.sine.amplitude': 0.5,
+            'disturbance.sine.frequency': 20.0}
+    proc = Proc('disturbance_node', ['--ros-args', '-p', 'peers.plant:=tester', '-p', 'lookahead:=20']
+                + [a for k, v in sine.items() for a in ('-p', f'{k}:={v}')], ros_domain, tmp_path)
+    got = []
+    try:
+        wait_node(tester, 'disturbance_node', proc)
+        status = tester.create_publisher(String, '/beam/plant_status', latched_qos())
+        clock = tester.create_publisher(Clock, '/clock', data_qos())
+        tester.create_subscription(Float64MultiArray, '/beam/disturbance',
+                                   lambda m: got.append((tag_of(m), m.data[0])), data_qos())
+        assert spin_until(tester, lambda: clock.get_subscription_count() >= 1
+                          and status.get_subscription_count() >= 1
+                          and tester.count_publishers('/beam/disturbance') >= 1)
+        status.publish(String(data=json.dumps({'state': 'running', 'run': 'r1', 'mode': 'lockstep',
+                                               'rate': 1000.0, 'steps': 0, 'n_steps': 100,
+                                               't0_wall_ns': 0, 'hold_before': [15]})))
+
+        def tick(k):
+            msg = Clock()
+            msg.clock.sec, msg.clock.nanosec = divmod(sample_time_ns(k, 1000.0), 1_000_000_000)
+            clock.publish(msg)
+        tick(0)
+        assert spin_until(tester, lambda: len(got) >= 15, 30.0)
+        spin_until(tester, lambda: False, 1.0)   # anything past the hold would arrive now
+        assert [k for (k, _), _ in got] == list(range(15))
+        for k in range(1, 15):                   # ticks up to the hold send nothing past it
+            tick(k)
+        spin_until(tester, lambda: False, 1.0)
+        assert len(got) == 15
+        set_param(tester, 'disturbance_node', 'disturbance.sine.amplitude', 2.0)   # during the hold
+        tick(15)
+        assert spin_until(tester, lambda: len(got) >= 36, 30.0)
+        spin_until(tester, lambda: False, 0.5)
+    finally:
+        assert proc.stop() == 0
+    assert [tag for tag, _ in got] == [(k, 'r1') for k in range(36)]   # 15 .. 15 + lookahead
+    before, after = Disturbance(sine), Disturbance(dict(sine, **{'disturbance.sine.amplitude': 2.0}))
+    expected = [(before if k < 15 else after).value(sample_time_ns(k, 1000.0) * 1e-9) for k in range(36)]
+    assert [v for _, v in got] == pytest.approx(expected, rel=0, abs=1e-15)
+    assert 'in effect from sample 15: disturbance.sine.amplitude = 2.0' in proc.text()
+
+
+def test_the_cpu_wakeup_latency_request_is_the_kernels_while_held_and_gone_after():
+    """realtime: cpu_dma_latency 0 is a PM QoS request the kernel reports back through
+    /dev/cpu_dma_latency while the plant holds it, and drops when released; where the device
+    is not writable, the node says so in a warning and runs on."""
+    import struct
+    from smartbeam_ros.nodes.common import CpuWakeupLatency
+
+    class Logger:
+        def __init__(self):
+            self.warnings = []
+
+        def warning(self, text):
+            self.warnings.append(text)
+
+    class Node:
+        logger = Logger()
+
+        def get_logger(self):
+            return self.logger
+
+    def kernel_value():
+        with open(CpuWakeupLatency.PATH, 'rb') as f:
+            return struct.unpack('i', f.read(4))[0]
+
+    node, request = Node(), CpuWakeupLatency()
+    writable = os.access(CpuWakeupLatency.PATH, os.W_OK)
+    before = kernel_value()
+    assert request.hold(node, 0) is writable
+    if writable:
+        assert kernel_value() == 0 and node.logger.warnings == []
+        request.release()
+        assert kernel_value() == before
+    else:
+        assert 'cpu_dma_latency 0 not applied' in node.logger.warnings[0]
+    assert request.hold(node, -1) is False   # -1: the system is left as it is
+    assert kernel_value() == before
+    request.PATH = '/proc/self'              # a path nobody can write a request to
+    assert request.hold(node, 0) is False and 'not applied' in node.logger.warnings[-1]

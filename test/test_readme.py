@@ -182,7 +182,7 @@ def test_realtime_preset_sets_what_smartbeam_run_sets():
     from smartbeam_ros.params import load_param_files
     for node, values in launcher.items():
         preset = load_param_files([f'{REPO}/config/realtime.yaml'], [node])
-        for name in ('qos_depth', 'realtime_priority', 'trigger', 'use_sim_time', 'mode'):
+        for name in ('qos_depth', 'realtime_priority', 'trigger', 'use_sim_time', 'mode', 'cpu_dma_latency'):
             if name in values:
                 assert preset.get(name) == values[name], (node, name)
 

@@ -320,29 +320,10 @@ def test_unquoted_off_is_refused_with_the_hint_everywhere(tmp_path, ros_domain):
 
 # ------------------------------------------------------------------ a flood in real time
 def _flooder(domain, seconds, rate_hz=2000.0):
-    """A foreign node flooding the three input topics with bad and plausible messages."""
-    code = f'''
-import math, os, time, rclpy
-from std_msgs.msg import Float64MultiArray
-from smartbeam_ros.msgs import make_array
-from smartbeam_ros.qos import data_qos
-rclpy.init(domain_id={domain})
-node = rclpy.create_node('rogue')
-pubs = [node.create_publisher(Float64MultiArray, t, data_qos(1000))
-        for t in ('/beam/actuator_voltage', '/beam/disturbance', '/beam/sensor_voltage')]
-junk = [Float64MultiArray(data=[math.nan, 1.0]), Float64MultiArray(data=[math.inf]),
-        Float64MultiArray(data=[]), Float64MultiArray(data=[1.0, 2.0, 3.0]),
-        make_array([77.0, -77.0], [('x', 2, 2), ('k=0 run=x', 1, 1)])]
-period, end, i = 1.0 / {rate_hz}, time.monotonic() + {seconds}, 0
-while time.monotonic() < end:
-    for p in pubs:
-        p.publish(junk[i % len(junk)])
-    i += 1
-    time.sleep(period)
-node.destroy_node()
-rclpy.try_shutdown()
-'''
-    return subprocess.Popen([sys.executable, '-c', code], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    """A foreign node flooding the three input topics with bad and plausible messages (the
+    benchmark's flood, smartbeam_ros.bench.flood_main)."""
+    from smartbeam_ros.bench import start_flood
+    return start_flood(domain, seconds, rate_hz)
 
 
 def _realtime(tmp_path, name, domain, flood=False):

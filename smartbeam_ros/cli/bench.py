@@ -8,11 +8,15 @@ def register(subparsers):
     p = subparsers.add_parser(
         'bench', help='measure graph throughput and real-time latency',
         description='Measure, in one run: the bare rclpy ping-pong between two processes (the '
-                    'transport baseline), lockstep throughput of the full graph with recording, '
-                    'real-time mode at 1 kHz and 2 kHz, the live view\'s effect on the 1 kHz '
+                    'transport baseline, on the wait set the nodes use and on rclpy\'s executor), '
+                    'lockstep throughput of the full graph with recording, '
+                    'real-time mode at 1 kHz and 2 kHz, the 1 kHz run flooded by a foreign node, '
+                    'the live view\'s effect on the 1 kHz '
                     'deadline misses (the same run with live_node and a WebSocket client), '
-                    'a graph that stays up (overhead per run), and the batched in-process '
-                    'engine of smartbeam sweep (serial and on a Dask LocalCluster of 2 workers).')
+                    'a graph that stays up (overhead per run), a cold smartbeam run to its first '
+                    'sample, the paper study, and the batched in-process '
+                    'engine of smartbeam sweep (serial and on a Dask LocalCluster of 2 workers); '
+                    'then which targets were met. Exit 1 when a run it measured did not complete.')
     p.add_argument('--json', action='store_true', help='print one JSON object')
     p.add_argument('--lockstep-steps', type=int, default=20000, metavar='N')
     p.add_argument('--realtime-seconds', type=float, default=20.0, metavar='S')
@@ -24,6 +28,8 @@ def register(subparsers):
                    help='only the batched engine (key batch): no graph runs')
     p.add_argument('--batch-runs', type=int, default=2000, metavar='N',
                    help='runs per controller for the batched engine (default 2000)')
+    p.add_argument('--no-study', action='store_true',
+                   help='leave out the paper study (about a minute)')
     p.set_defaults(handler=_run)
     return p
 
@@ -39,7 +45,15 @@ def _run(args) -> int:
         raise ConfigError(f'--live-pairs {args.live_pairs} is invalid; allowed: 1 .. 20')
     if args.batch_runs < 10:
         raise ConfigError(f'--batch-runs {args.batch_runs} is invalid; allowed: >= 10')
+    from ..locations import check_domain_id
+    if args.domain_id is not None:
+        check_domain_id(args.domain_id)
     r = run_bench(args.lockstep_steps, args.realtime_seconds, args.domain_id,
-                  live_pairs=args.live_pairs, graph=not args.batch_only, batch_runs=args.batch_runs)
+                  live_pairs=args.live_pairs, graph=not args.batch_only, batch_runs=args.batch_runs,
+                  study=not args.no_study)
     print(dump_json(r) if args.json else format_results(r))
+    if r.get('incomplete'):
+        import sys
+        print('smartbeam bench: error: not complete: ' + ', '.join(r['incomplete']), file=sys.stderr)
+        return 1
     return 0

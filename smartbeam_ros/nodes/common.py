@@ -68,6 +68,36 @@ def apply_realtime_priority(node, priority: int) -> bool:
     return True
 
 
+class CpuWakeupLatency:
+    """A PM QoS request on /dev/cpu_dma_latency: while it is held, no CPU enters an idle state
+    whose exit takes longer than ``us`` microseconds (0: the CPUs poll instead of halting). The
+    kernel drops the request when the file is closed, also when the process dies."""
+
+    PATH = '/dev/cpu_dma_latency'
+
+    def __init__(self):
+        self._file = None
+
+    def hold(self, node, us: int) -> bool:
+        if us < 0 or self._file is not None:
+            return False
+        import struct
+        try:
+            f = open(self.PATH, 'wb', buffering=0)
+            f.write(struct.pack('i', int(us)))
+        except OSError as exc:
+            node.get_logger().warning(f'cpu_dma_latency {us} not applied ({exc.__class__.__name__}: '
+                                      f'needs write access to {self.PATH}); CPUs may idle deeply')
+            return False
+        self._file = f
+        return True
+
+    def release(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
 def wants_help(argv) -> bool:
     before_ros = argv[1:argv.index('--ros-args')] if '--ros-args' in argv else argv[1:]
     return '-h' in before_ros or '--help' in before_ros

@@ -49,7 +49,7 @@ from ..params import ConfigError
 from ..qos import data_qos, latched_qos, realtime_depth
 from ..simulation import DiscretePlant, sample_time_ns
 from ..steps import LockstepInput, RealtimeLoopStats, Refused, StepError
-from .common import STOP_REASON, FastSpinner, apply_realtime_priority, run_node, running
+from .common import STOP_REASON, CpuWakeupLatency, FastSpinner, apply_realtime_priority, run_node, running
 from .estop import EmergencyStop
 from .parameters import install_validator, make_node
 from .tagged import Held, TaggedInput, TaggedPublisher, publish_reliably
@@ -60,6 +60,10 @@ SUMMARY = ('Galerkin modal beam with piezo patches: publishes sensor voltages an
 _RT_START_DELAY_S = 1.0   # real time: sample 0 this long after 'running' is announced (its
                           # delivery to the disturbance node took up to 0.5 s on a loaded machine)
 _MAX_LOOKAHEAD = 100_000  # a disturbance value more samples ahead than this is bogus
+_ACK_EVERY = 2000         # lockstep: every this many samples wait until every reader (the
+                          # recorder) has them. A writer holds at most 5000 unacknowledged
+                          # samples; a recorder falling that far behind (SCHED_FIFO plant and
+                          # controller on two cores) stalled the whole graph in Fast DDS.
 
 
 def plant_specs():
@@ -116,6 +120,7 @@ class PlantNode:
         self.rec_sub = node.create_subscription(String, topics.RECORDER_STATUS, self._on_recorder,
                                                 latched_qos())
         self.runs = 0              # runs started by this process
+        self.wakeup = CpuWakeupLatency()   # real time: the CPUs kept awake during a run
         self.start_requested = False
         self._refused = None
         self._new_run()
@@ -347,6 +352,8 @@ class PlantNode:
                 self._flush_applied()
                 self._hold()
                 return
+            if self.k % _ACK_EVERY == 0:
+                self._wait_acked(self.p['step_timeout'])
             self._publish_sample()
 
     def _hold(self) -> None:
@@ -542,7 +549,11 @@ class PlantNode:
         if self.lockstep:
             self._spin_lockstep(executor)
         else:
-            self._spin_realtime(executor, start_mono)
+            self.wakeup.hold(self.node, self.p['cpu_dma_latency'])
+            try:
+                self._spin_realtime(executor, start_mono)
+            finally:
+                self.wakeup.release()
 
     def _linger(self, executor):
         # Keep serving briefly so the latched status reaches late readers.
