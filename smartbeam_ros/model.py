@@ -16,7 +16,6 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
-from scipy import optimize, signal
 
 from .params import ConfigError, ParamSpec, resolve, spec_table
 
@@ -88,6 +87,7 @@ def _char_root(bc: str, i: int) -> float:
     else:  # clamped-clamped: cos b cosh b = 1, excluding b = 0
         f = lambda b: np.cos(b) - 1.0 / np.cosh(b)  # noqa: E731
         lo, hi = i * np.pi, (i + 1) * np.pi
+    from scipy import optimize   # here: every node imports this module, few need scipy (0.7 s)
     return optimize.brentq(f, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps)
 
 
@@ -291,9 +291,15 @@ class BeamModel:
         """Exact zero-order-hold discretisation: x(k+1) = Ad x(k) + Bd [v_a(k); h(k)]."""
         if not (sample_period > 0 and np.isfinite(sample_period)):
             raise ConfigError(f'sample period {sample_period!r} is invalid; allowed: > 0 s')
-        A, B, Cy, Dy = self.state_space
-        Ad, Bd, _, _, _ = signal.cont2discrete((A, B, Cy, Dy), sample_period, method='zoh')
-        return Ad, Bd
+        # The matrix exponential of the augmented system, as scipy.signal.cont2discrete(method=
+        # 'zoh') computes it (a test holds the two equal); scipy.signal itself takes 0.6 s to
+        # import, which every node and every `smartbeam run` would pay at start-up.
+        from scipy.linalg import expm
+        A, B, _, _ = self.state_space
+        n, m = A.shape[0], B.shape[1]
+        em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
+        ms = expm(sample_period * em)[:n, :]
+        return ms[:, :n], ms[:, n:]
 
     def frf_sensor(self, omega) -> np.ndarray:
         """V_s/V_a(j w) = alpha (K - w^2 M + j w C)^-1 mu (Eq. 34), shape (len(w), N_s, N_a)."""

@@ -620,6 +620,19 @@ def test_zoh_holds_input_over_each_sample():
     assert np.max(np.abs(xz - ref) / scale) < 1e-8
 
 
+@pytest.mark.parametrize('kw', [{}, dict(beam__num_modes=4, piezo__roles=['actuator', 'sensor'])])
+@pytest.mark.parametrize('T', [1e-3, 5e-4, 1e-2])
+def test_discretize_equals_scipy_signal_cont2discrete_zoh(kw, T):
+    """The ZOH discretisation (an augmented matrix exponential, so the nodes need not import
+    scipy.signal at start-up) against scipy.signal.cont2discrete on the same state space."""
+    from scipy import signal
+    m = model(**kw)
+    Ad, Bd = m.discretize(T)
+    ref_Ad, ref_Bd, _, _, _ = signal.cont2discrete(m.state_space, T, method='zoh')
+    assert Ad.shape == ref_Ad.shape and Bd.shape == ref_Bd.shape
+    assert np.array_equal(Ad, ref_Ad) and np.array_equal(Bd, ref_Bd)
+
+
 def test_discretize_rejects_bad_period():
     for T in (0.0, -1e-3, float('nan'), float('inf')):
         with pytest.raises(ConfigError):

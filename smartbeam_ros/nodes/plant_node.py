@@ -307,9 +307,7 @@ class PlantNode:
     def _publish_rest(self):
         """What only the recorder (and a live view) reads: after the sensor, off the critical
         path: the applied voltage of the sample just stepped, /clock and the modal state."""
-        if self._applied is not None:
-            self.applied_pub.publish(*self._applied, self.run)
-            self._applied = None
+        self._flush_applied()
         k = self.k
         if self.clock_pub is not None:
             t_ns = sample_time_ns(k, self.rate)
