@@ -128,12 +128,17 @@ def ping_pong(n: int = 5000, env=None, path: str = 'waitset') -> dict:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
-        echo.terminate()
-        try:
-            echo.wait(timeout=5)
-        except subprocess.TimeoutExpired:
-            echo.kill()
-            echo.wait()
+        _end(echo, 5)
+
+
+def _end(proc, timeout: float) -> None:
+    """A helper process of the bench ends: SIGTERM, then SIGKILL after ``timeout``."""
+    proc.terminate()
+    try:
+        proc.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 FLOODED_TOPICS = ('/beam/actuator_voltage', '/beam/disturbance', '/beam/sensor_voltage')
@@ -172,7 +177,7 @@ def start_flood(domain: int, seconds: float, rate_hz: float = 2000.0, env=None):
     """The flooding node as a process of its own (Popen); the caller ends it."""
     return subprocess.Popen([sys.executable, '-m', 'smartbeam_ros.bench', 'flood', str(domain),
                              str(seconds), str(rate_hz)], env=env, stdin=subprocess.DEVNULL,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, start_new_session=True)
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
 
 
 class LiveClient:
@@ -268,12 +273,7 @@ def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str,
                            on_live=(lambda url: client.start(url)) if live else None)
     finally:
         if flooder is not None:
-            flooder.terminate()
-            try:
-                flooder.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                flooder.kill()
-                flooder.wait()
+            _end(flooder, 10)
     stats = result.plant_stats or {}
     row = {'mode': mode, 'rate_hz': rate, 'duration_s': duration, 'ok': result.ok,
            'errors': result.errors, 'steps': stats.get('steps'),
@@ -497,12 +497,21 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
         results['startup'] = startup(domain_id, work, env)
         if study:
             results['study'] = study_time(domain_id, work, env)
-    lock_rate = lock.get('steps_per_s') or 0 if _complete(lock) else 0
-    fl, lv, pg, su = results['flood'], results['live_view'], results['persistent_graph'], results['startup']
-    targets.update({
-        'lockstep steps/s >= 2500': lock_rate >= 2500,
+    targets.update(graph_targets(results))
+    results['incomplete'] = incomplete_runs(results)
+    return results
+
+
+def graph_targets(r: dict) -> dict[str, bool]:
+    """The performance issue's targets for the graph, met or not, from the results of one run;
+    a run that did not complete meets none."""
+    lock, (rt1, rt2) = r['lockstep'], r['realtime']
+    fl, lv, pg, su = r['flood'], r['live_view'], r['persistent_graph'], r['startup']
+    lock_ok = _complete(lock)
+    out = {
+        'lockstep steps/s >= 2500': lock_ok and (lock.get('steps_per_s') or 0) >= 2500,
         'lockstep >= 0.8 x the wait-set ping-pong rate':
-            _complete(lock) and (lock.get('ratio_to_ping_pong') or 0) >= 0.8,
+            lock_ok and (lock.get('ratio_to_ping_pong') or 0) >= 0.8,
         'realtime 1 kHz deadline misses <= 0.2 %':
             _complete(rt1) and rt1.get('deadline_miss_fraction', 1.0) <= 0.002,
         'realtime 1 kHz p99 latency <= 1.1 x the ping-pong p99':
@@ -512,28 +521,37 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
         'flood: 1 kHz deadline misses rise <= 1 percentage point':
             fl['miss_increase_pp'] is not None and fl['miss_increase_pp'] <= 1.0,
         'live view: 1 kHz deadline misses rise <= 0.3 percentage points with a client (mean of the pairs)':
-            (lv['client_subscribed'] and lv['mean_miss_increase_pp'] is not None
-             and lv['mean_miss_increase_pp'] <= 0.3),
-        'persistent graph overhead per run <= 0.5 s': (pg.get('overhead_s_max') or 1e9) <= 0.5,
+            bool(lv['client_subscribed'] and lv['mean_miss_increase_pp'] is not None
+                 and lv['mean_miss_increase_pp'] <= 0.3),
+        'persistent graph overhead per run <= 0.5 s':
+            bool(pg.get('all_ok')) and (pg.get('overhead_s_max') or 1e9) <= 0.5,
         'cold smartbeam run to the first sample <= 3 s':
             su['ok'] and su.get('to_first_sample_s', 1e9) <= 3.0,
-    })
-    if study:
-        targets['paper study (make study) <= 20 s'] = results['study']['ok'] and results['study']['wall_s'] <= 20.0
-    # A measurement made of runs that did not complete is no measurement: say which.
-    incomplete = [name for name, row in (('lockstep', lock), ('realtime 1 kHz', rt1),
-                                         ('realtime 1 kHz flooded', flooded), ('realtime 2 kHz', rt2))
-                  if not _complete(row)]
-    incomplete += [f'live view pair {i + 1}' for i, (a, b) in enumerate(pairs)
-                   if not (_complete(a) and _complete(b))]
-    if not pg.get('all_ok'):
-        incomplete.append('graph that stays up')
-    if not su['ok']:
-        incomplete.append('start-up run')
-    if study and not results['study']['ok']:
-        incomplete.append('paper study')
-    results['incomplete'] = incomplete
-    return results
+    }
+    if 'study' in r:
+        out['paper study (make study) <= 20 s'] = r['study']['ok'] and r['study']['wall_s'] <= 20.0
+    return out
+
+
+def incomplete_runs(r: dict) -> list[str]:
+    """What this bench measured on runs that did not complete (their numbers are no
+    measurement), in words; empty when every run completed."""
+    fl, lv = r['flood'], r['live_view']
+    out = [name for name, row in (('lockstep', r['lockstep']), ('realtime 1 kHz', r['realtime'][0]),
+                                  ('realtime 1 kHz flooded', fl['flooded']),
+                                  ('realtime 2 kHz', r['realtime'][1]))
+           if not _complete(row)]
+    if _complete(fl['flooded']) and not all((fl['refused_foreign'] or {}).values()):
+        out.append('flood (the plant refused no foreign message: nothing flooded it)')
+    out += [f'live view pair {i + 1}' for i, p in enumerate(lv['pairs'])
+            if not (_complete(p['without']) and _complete(p['with_client']))]
+    if not r['persistent_graph'].get('all_ok'):
+        out.append('graph that stays up')
+    if not r['startup']['ok']:
+        out.append('start-up run')
+    if 'study' in r and not r['study']['ok']:
+        out.append('paper study')
+    return out
 
 
 def format_results(r: dict) -> str:

@@ -1,0 +1,100 @@
+"""smartbeam bench's verdicts: which targets a run met, and that numbers from runs that did not
+complete are never a measurement (they meet no target, and the command exits 1).
+
+The results here are written by hand, as a bench run would leave them; no timing is measured
+(speed is the bench's business, not a test's)."""
+import json
+
+from smartbeam_ros import bench
+from smartbeam_ros.cli import main
+
+
+def _rt(ok, misses, p99_ratio=1.0, rate=1000.0):
+    return {'mode': 'realtime', 'rate_hz': rate, 'duration_s': 20.0, 'ok': ok, 'errors': [],
+            'steps': int(20 * rate), 'deadline_miss_fraction': misses, 'deadline_misses': int(misses * 20 * rate),
+            'latency_us_p50': 300.0, 'latency_us_p99': 700.0 * p99_ratio, 'latency_us_max': 2000.0,
+            'p99_ratio_to_ping_pong_p99': p99_ratio}
+
+
+def results(**change):
+    rt1, rt2 = _rt(True, 0.001, 1.05), _rt(True, 0.015, 1.5, 2000.0)
+    flooded = _rt(True, 0.008)
+    r = {
+        'machine': {'cpus': 2, 'load_average_1min_at_start': 0.5},
+        'targets': {},
+        'ping_pong': {'round_trips_per_s': 3000.0, 'rtt_us_p50': 250.0, 'rtt_us_p99': 700.0},
+        'ping_pong_executor': {'round_trips_per_s': 2000.0, 'rtt_us_p50': 400.0, 'rtt_us_p99': 900.0},
+        'lockstep': {'mode': 'lockstep', 'ok': True, 'steps': 20000, 'steps_per_s': 2600.0,
+                     'ratio_to_ping_pong': 2600.0 / 3000.0},
+        'realtime': [rt1, rt2],
+        'flood': {'clean': bench._live_row(rt1), 'flooded': bench._live_row(flooded),
+                  'refused_foreign': {'/beam/actuator_voltage': 9000, '/beam/disturbance': 9000},
+                  'miss_increase_pp': 0.7},
+        'live_view': bench.live_view_effect([(rt1, dict(_rt(True, 0.003), live_client={'subscribed': True}))]),
+        'persistent_graph': {'runs': [], 'all_ok': True, 'overhead_s_max': 0.4, 'overhead_s_mean': 0.3,
+                             'graph_start_s': 3.0, 'run_duration_s': 0.3},
+        'startup': {'ok': True, 'wall_s': 4.0, 'to_first_sample_s': 2.5},
+        'study': {'ok': True, 'wall_s': 19.0},
+    }
+    for path, value in change.items():
+        *parents, leaf = path.split('__')
+        node = r
+        for p in parents:
+            node = node[int(p)] if isinstance(node, list) else node[p]
+        node[leaf] = value
+    return r
+
+
+def test_a_run_that_meets_every_target_says_so_and_lists_nothing_incomplete():
+    r = results()
+    assert all(bench.graph_targets(r).values()), bench.graph_targets(r)
+    assert bench.incomplete_runs(r) == []
+
+
+def test_the_thresholds_are_the_performance_issues():
+    t = bench.graph_targets(results(lockstep__steps_per_s=2499.0))
+    assert t['lockstep steps/s >= 2500'] is False and t['lockstep >= 0.8 x the wait-set ping-pong rate']
+    t = bench.graph_targets(results(lockstep__ratio_to_ping_pong=0.79))
+    assert not t['lockstep >= 0.8 x the wait-set ping-pong rate']
+    t = bench.graph_targets(results(realtime__0__deadline_miss_fraction=0.0021))
+    assert not t['realtime 1 kHz deadline misses <= 0.2 %']
+    t = bench.graph_targets(results(realtime__0__p99_ratio_to_ping_pong_p99=1.11))
+    assert not t['realtime 1 kHz p99 latency <= 1.1 x the ping-pong p99']
+    t = bench.graph_targets(results(realtime__1__deadline_miss_fraction=0.021))
+    assert not t['realtime 2 kHz deadline misses <= 2 %']
+    t = bench.graph_targets(results(startup__to_first_sample_s=3.01, study__wall_s=20.5))
+    assert not t['cold smartbeam run to the first sample <= 3 s'] and not t['paper study (make study) <= 20 s']
+    t = bench.graph_targets(results(flood__miss_increase_pp=1.2))
+    assert not t['flood: 1 kHz deadline misses rise <= 1 percentage point']
+
+
+def test_numbers_of_a_run_that_did_not_complete_meet_no_target_and_are_named():
+    # the 2 kHz run of the first bench today: ok false (the recorder lost samples)
+    r = results(realtime__1__ok=False, realtime__1__deadline_miss_fraction=0.001)
+    assert bench.graph_targets(r)['realtime 2 kHz deadline misses <= 2 %'] is False
+    assert bench.incomplete_runs(r) == ['realtime 2 kHz']
+    r = results(lockstep__ok=False, startup__ok=False)
+    assert not bench.graph_targets(r)['lockstep steps/s >= 2500']
+    assert not bench.graph_targets(r)['cold smartbeam run to the first sample <= 3 s']
+    assert bench.incomplete_runs(r) == ['lockstep', 'start-up run']
+
+
+def test_a_flood_that_nothing_refused_did_not_happen():
+    r = results(flood__refused_foreign={'/beam/actuator_voltage': 0, '/beam/disturbance': 0})
+    assert bench.incomplete_runs(r) == ['flood (the plant refused no foreign message: nothing flooded it)']
+
+
+def test_the_command_exits_1_and_says_why_when_a_run_did_not_complete(monkeypatch, capsys):
+    r = results(realtime__1__ok=False)
+    r['targets'] = bench.graph_targets(r)
+    r['incomplete'] = bench.incomplete_runs(r)
+    monkeypatch.setattr(bench, 'run_bench', lambda *a, **k: r)
+    assert main(['bench', '--json', '--domain-id', '7']) == 1
+    out = capsys.readouterr()
+    assert json.loads(out.out)['incomplete'] == ['realtime 2 kHz']
+    assert out.err.strip() == 'smartbeam bench: error: not complete: realtime 2 kHz'
+    r['incomplete'] = []
+    assert main(['bench']) == 0
+    text = capsys.readouterr().out
+    assert 'target realtime 2 kHz deadline misses <= 2 %: MISSED' in text
+    assert 'NOT COMPLETE' in text   # the row itself still says so
