@@ -228,6 +228,11 @@ def _plant_line_reader(state: dict, n_steps: int, progress: Progress | None):
                 state['stats'] = json.loads(line[6:])
             except ValueError:
                 pass
+        elif line.startswith('status '):
+            try:
+                state['statuses'].append(json.loads(line[7:]))
+            except ValueError:
+                pass
         elif line.startswith('progress '):
             try:
                 state['k'] = int(line.split()[1].split('/')[0])
@@ -362,7 +367,7 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
         os.makedirs(keep_logs, exist_ok=True)
     graph = Graph(ros_env(domain_id), log_dir)
     n_steps = cfg.n_steps
-    state = {'k': 0, 'progress_at': None}
+    state = {'k': 0, 'progress_at': None, 'statuses': []}
     args = ['--ros-args', '--params-file', params_file]
     started = time.monotonic()
     result = ExperimentResult(config=cfg, execution='graph', bag=out_dir, run_id=run_id)
@@ -384,16 +389,24 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
             except ConfigError:
                 shutil.rmtree(work, ignore_errors=True)
                 raise
-        recorder = graph.start('recorder_node', args, RECORDER_NODE)
-        graph.start('controller_node', args, CONTROLLER_NODE)
-        graph.start('disturbance_node', args, DISTURBANCE_NODE)
-        plant = graph.start('plant_node', args, PLANT_NODE,
-                            on_line=_plant_line_reader(state, n_steps, progress))
         if cfg.events:
+            # Before the nodes: the driver must have discovered the plant's status publisher by
+            # the time the plant announces its run (real time: t0 is in that status; a client
+            # made after the nodes once learnt it 0.6 s late, and set every event that late).
             from .rosclient import GraphClient
             from .timed import EventDriver
             client = GraphClient('smartbeam_events', domain_id)
             driver = EventDriver(client, cfg.events, run_id, lockstep)
+        recorder = graph.start('recorder_node', args, RECORDER_NODE)
+        graph.start('controller_node', args, CONTROLLER_NODE)
+        graph.start('disturbance_node', args, DISTURBANCE_NODE)
+        if driver is not None and not lockstep:
+            # Real time cannot wait at an event: the services it sets must be matched before
+            # the run starts (a parameter service discovered only after T set its event
+            # 0.4 s late). Lockstep holds at each event, so it waits there instead.
+            client.wait_prepared(plant_p['start_timeout'])
+        plant = graph.start('plant_node', args, PLANT_NODE,
+                            on_line=_plant_line_reader(state, n_steps, progress))
         deadline = started + timeout
         while plant.popen.poll() is None:
             now = time.monotonic()
@@ -428,6 +441,8 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
                 time.sleep(0.05)
                 continue
             client.spin(0.01 if driver.pending else 0.05)
+            while state['statuses']:   # what the plant printed, before DDS delivers it
+                client.statuses.append(state['statuses'].pop(0))
             driver.poll()
             if driver.error:
                 result.errors.append(driver.error)

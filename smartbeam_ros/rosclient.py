@@ -72,6 +72,23 @@ class GraphClient:
             self._clients[key] = self.node.create_client(kind, f'/{node.lstrip("/")}/{srv}')
         return self._clients[key]
 
+    def prepare(self, nodes, srv: str = 'set_parameters') -> None:
+        """Make the service clients now, so that discovery has matched them with the nodes'
+        servers by the time they are called (a client made at a timed event's instant took up
+        to 0.6 s before its first call was answered)."""
+        for node in nodes:
+            self._client(node, srv)
+
+    def wait_prepared(self, timeout: float = _SERVICE_WAIT_S) -> list[str]:
+        """Spin until every prepared client has matched its server; the nodes still unmatched
+        after ``timeout`` (empty: all ready)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            waiting = sorted({node for (node, _), c in self._clients.items() if not c.service_is_ready()})
+            if not waiting or time.monotonic() > deadline:
+                return waiting
+            self.executor.spin_once(timeout_sec=0.05)
+
     def _call(self, node: str, srv: str, request, timeout: float = _SERVICE_WAIT_S):
         return self._call_client(self._client(node, srv), node, srv, request, timeout)
 

@@ -32,6 +32,7 @@ class EventDriver:
         self._seen = 0
         self._t0_ns: int | None = None
         client.watch_status()
+        client.prepare(sorted({c.node for c in self.changes} | ({PLANT_NODE} if lockstep else set())))
 
     @property
     def pending(self) -> list:

@@ -9,6 +9,9 @@ import pytest
 # Never let a test's DDS traffic leave loopback (also for every subprocess).
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+# The tests' own ROS nodes get the Fast DDS profile the CLI gives its process (20 ms heartbeats).
+from smartbeam_ros.locations import with_fastdds_profile  # noqa: E402
+with_fastdds_profile(os.environ)
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _domains = itertools.count()

@@ -15,6 +15,7 @@ import pytest
 from smartbeam_ros import topics
 from smartbeam_ros.bag import BagReader
 from smartbeam_ros.events import parse_event
+from smartbeam_ros.simulation import sample_time_ns
 from smartbeam_ros.livegraph import LiveGraph
 from smartbeam_ros.node_params import CONTROLLER_NODE
 from smartbeam_ros.params import ConfigError
@@ -55,10 +56,11 @@ def test_six_runs_on_one_start_each_equal_the_oracle(tmp_path, ros_domain):
         assert result.plant_stats['run'] == result.run_id and result.plant_stats['state'] == 'done'
         assert BagReader(str(tmp_path / f'run{i}')).metadata['run_id'] == result.run_id
         assert_bag_equals_oracle(tmp_path / f'run{i}', cfg)
-        # receive times (simulated) follow the samples: none carries the previous run's clock
-        ms = BagReader(str(tmp_path / f'run{i}')).tagged([topics.MODAL_STATE])[topics.MODAL_STATE]
-        log = ms.log_ns[np.argsort(ms.k)]
-        assert np.all(np.diff(log) >= 0) and log[0] < 1_000_000_000 / cfg.sample_rate * 2, (i, log[:3])
+        # receive times (simulated) are the samples' own t_k: none carries the previous run's
+        # clock (a stale clock once stamped sample 0 with 0.399 s), none the recorder's batch
+        for topic in (topics.MODAL_STATE, topics.ACTUATOR, topics.DISTURBANCE):
+            rec = BagReader(str(tmp_path / f'run{i}')).tagged([topic])[topic]
+            assert np.array_equal(rec.log_ns, [sample_time_ns(k, cfg.sample_rate) for k in rec.k]), (i, topic)
     assert len({r.run_id for r in results}) == 6
 
 

@@ -209,7 +209,8 @@ class BagReader:
     def messages(self, topics: Iterable[str] | str | None = None
                  ) -> Iterator[tuple[str, bytes, int, int]]:
         """(topic, CDR bytes, log_time_ns, publish_time_ns) in log-time order (file order
-        for a truncated file, which this writer keeps in log-time order too)."""
+        for a truncated file: the recorder's order of taking, which in lockstep runs ahead of
+        log time by the batch it takes at once, since samples carry their own t_k)."""
         if isinstance(topics, str):
             topics = [topics]
         wanted = None if topics is None else set(topics)

@@ -381,6 +381,10 @@ class PlantNode:
         msg = self._String()
         msg.data = json.dumps(body)
         self.status_pub.publish(msg)
+        if self.p['progress_interval'] and state != 'idle':
+            # The launcher reads it here at once; the latched topic reached a client made at
+            # the same time up to 2 s late (and a timed event with it).
+            print('status ' + msg.data, flush=True)
         return body
 
     def _inputs_summary(self) -> dict:

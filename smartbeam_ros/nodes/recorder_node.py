@@ -2,7 +2,8 @@
 
 Raw (serialized) subscriptions: the CDR bytes go into the bag untouched, as
 rosbag2 does; log time is the node's receive time (simulated time with
-use_sim_time), publish time the sender's source timestamp. The per-sample
+use_sim_time; in a lockstep run a sample's own t_k), publish time the sender's
+source timestamp. The per-sample
 topics and the parameter-change records are recorded from the graph's own
 nodes only (``peers.*``, by GID); /parameter_events from every node, as
 rosbag2 records it;
@@ -34,6 +35,7 @@ from ..node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, PLANT_NODE, RECORD
 from ..params import ConfigError
 from ..qos import data_qos, latched_qos
 from ..runconfig import run_config_from_node_values
+from ..simulation import sample_time_ns
 from ..steps import PeerFilter
 from .common import STOP_REASON, FastSpinner, run_node, running, steady_clock
 from .parameters import install_validator, make_node, plain
@@ -98,6 +100,7 @@ class RecorderNode:
             self.subs.append((name, sub))
         from rosgraph_msgs.msg import Clock
         self._use_sim_time = bool(node.get_parameter('use_sim_time').value)
+        self._stamp_rate: float | None = None   # set per run by _open
         self._sim_ns = 0
         self.clock_sub = node.create_subscription(Clock, topics.CLOCK, self._on_clock, data)
         self.ready_pub = node.create_publisher(String, topics.RECORDER_STATUS, latched_qos())
@@ -165,6 +168,12 @@ class RecorderNode:
                                       chunk_duration=p['chunk_duration'], metadata=run_config)
         self.out = self.writer.path
         self.mode = run_config.get('mode')
+        # Lockstep under simulated time: a sample's receive time is its own t_k. The /clock the
+        # recorder has taken runs ahead of the data it is taking by the batch it takes at once
+        # (up to the plant's ack interval), which would bunch the samples in a replay.
+        rate = run_config.get('sample_rate') if isinstance(run_config, dict) else None
+        self._stamp_rate = (float(rate) if self._use_sim_time and self.mode == 'lockstep' and rate
+                            else None)
         for name, _ in self.subs:
             self.writer.add_topic(name, topics.TOPIC_TYPES[name], qos=self.qos[name])
         self._reset()
@@ -206,19 +215,24 @@ class RecorderNode:
                     if not peers.accepts(gid):
                         if peers.unresolved(gid):
                             # Not named by discovery yet: kept until it is (peer or foreign).
-                            self.held.setdefault((name, gid), []).append((data, info, self._now_ns()))
+                            self.held.setdefault((name, gid), []).append(
+                                (data, info, self._receive_ns(data)))
                         else:
                             self.drops.drop(f'{name} from {peers.refuse(gid)}', 'foreign')
                         return
             tags = self.tags.get(name)
+            k = None
             if tags is not None:
-                # Only for the drain bookkeeping (analysis decodes every message fully): the
-                # tag label read straight from the CDR bytes, ten times cheaper than decoding.
+                # For the drain bookkeeping (analysis decodes every message fully) and the
+                # receive time: the tag label read straight from the CDR bytes, ten times
+                # cheaper than decoding.
                 m = _TAG_BYTES.search(data)
-                tags.append(int(m.group(1)) if m else -1)
+                k = int(m.group(1)) if m else -1
+                tags.append(k)
             self.counts[name] += 1
             try:
-                self.writer.write(name, data, released or self._now_ns(), info['source_timestamp'])
+                self.writer.write(name, data, released or self._receive_ns(data, k),
+                                  info['source_timestamp'])
             except self._BagError as exc:
                 self._write_failed(exc)
         return on_message
@@ -256,6 +270,17 @@ class RecorderNode:
 
     def _on_clock(self, msg):
         self._sim_ns = msg.clock.sec * 1_000_000_000 + msg.clock.nanosec
+
+    def _receive_ns(self, data: bytes, k: int | None = None) -> int:
+        """The log time of a message: t_k for sample k in a lockstep run under simulated time,
+        else the receive time (_now_ns)."""
+        if self._stamp_rate is not None:
+            if k is None:
+                m = _TAG_BYTES.search(data)
+                k = int(m.group(1)) if m else -1
+            if k >= 0:
+                return sample_time_ns(k, self._stamp_rate)
+        return self._now_ns()
 
     def _now_ns(self) -> int:
         # Receive time, as rosbag2 stamps it: simulated with use_sim_time, else wall clock.
