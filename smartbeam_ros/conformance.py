@@ -8,7 +8,7 @@ peers.controller:=...`` / ``-p peers.disturbance:=...``), plus a foreign
 node (``conformance_rogue``, a participant of its own) that sends plausible
 input, and checks the rules one by one. Three short runs of the plant:
 
-- **main**: MAIN_SAMPLES samples (``duration`` from the ``sample_rate`` passed to the plant,
+- **main**: MAIN_SAMPLES samples (MAIN_SAMPLES_REALTIME in real time) (``duration`` from the ``sample_rate`` passed to the plant,
   else 1 kHz). Every
   sample is answered (command C(k), alternating +-0.5 V, disturbance 0 N),
   and some samples are probes: in lockstep the genuine answer for k is
@@ -50,6 +50,8 @@ from . import topics
 from .params import ConfigError
 
 MAIN_SAMPLES = 300           # the main run (its duration: at the sample_rate given, else 1 kHz)
+MAIN_SAMPLES_REALTIME = 2000  # real time: the rogue must match the plant while the run lasts
+                              # (a plant up in under 2 s ran 300 samples before discovery had)
 DEFAULT_RATE = 1000.0        # plant_node's sample_rate
 LONG_DURATION_S = 60.0       # the runs that are stopped early
 STOP_AT = 30                 # the sample at which they are stopped
@@ -181,14 +183,15 @@ def peer_names(ros_args) -> tuple[str, str]:
             given.get('peers.disturbance', 'disturbance_node'))
 
 
-def main_duration(ros_args) -> float:
-    """The main run's duration: MAIN_SAMPLES at the ``sample_rate`` passed to the plant, else at
-    plant_node's default 1 kHz."""
+def main_duration(ros_args, mode: str = 'lockstep') -> float:
+    """The main run's duration: MAIN_SAMPLES (MAIN_SAMPLES_REALTIME in real time) at the
+    ``sample_rate`` passed to the plant, else at plant_node's default 1 kHz."""
+    samples = MAIN_SAMPLES if mode == 'lockstep' else MAIN_SAMPLES_REALTIME
     try:
         rate = float(overrides(ros_args).get('sample_rate', DEFAULT_RATE))
     except ValueError:
         rate = DEFAULT_RATE
-    return MAIN_SAMPLES / rate if rate > 0 else MAIN_SAMPLES / DEFAULT_RATE
+    return samples / rate if rate > 0 else samples / DEFAULT_RATE
 
 
 def _split_name(full: str) -> tuple[str, str]:
@@ -843,7 +846,7 @@ class Conformance:
         try:
             # the players' endpoints are known to discovery before the first plant starts
             self.players.spin_for(0.5)
-            sessions['main'] = self._session('main', main_duration(self.ros_args), lambda s: drive(s))
+            sessions['main'] = self._session('main', main_duration(self.ros_args, self.mode), lambda s: drive(s))
             if sessions['main'].running is not None:   # else the others would not start either
                 sessions['emergency_stop'] = self._session(
                     'emergency_stop', LONG_DURATION_S, lambda s: drive(s, probes=False, stop=self._estop))

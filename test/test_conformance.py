@@ -154,6 +154,7 @@ def test_the_players_take_the_peer_names_and_the_rate_the_plant_is_given():
             '-p', 'plant_node:peers.disturbance:=/lab/shaker', '-p', 'sample_rate:=500.0']
     assert peer_names(args) == ('rig_ctrl', '/lab/shaker')
     assert main_duration(args) == 0.6 and main_duration([]) == 0.3
+    assert main_duration([], 'realtime') == 2.0
 
 
 def _ticks_session(times_ms, t0_ns=10**12, rate=1000.0):
