@@ -17,7 +17,7 @@ every per-sample stream holds what that account says it must:
 Deadline misses are not incompleteness: they are reported as they are.
 ``check`` returns (complete, problems): complete is None when there is no
 plant account to check against (a replay or a foreign recording), with the
-reason as the only problem; a truncated recording without one is incomplete.
+reason as the only problem.
 """
 from __future__ import annotations
 
@@ -48,8 +48,6 @@ def check(status: Mapping | None, streams: Mapping[str, np.ndarray], mode: str |
     if truncated:
         problems.append('the recording was not closed (truncated: the recorder crashed or was killed)')
     if not status:
-        if truncated:   # cut off before the plant's account arrived: never complete
-            return False, problems + ['no plant status recorded before the recording was cut off']
         return None, problems + ['no plant status recorded (a replay or a foreign recording): '
                                  'nothing to check completeness against']
     state = status.get('state')

@@ -378,7 +378,10 @@ class RecorderNode:
 
     # ------------------------------------------------------------ the run
     def spin(self):
-        subs = [self.clock_sub] + [sub for name, sub in self.subs if name not in _LATCHED]
+        # Every recorded topic is taken straight from the wait set, the plant's status too: it
+        # must be in the bag as soon as the run starts (a recorder killed 0.2 s into a run had
+        # not yet taken it through the executor, and its bag had no account of the run).
+        subs = [self.clock_sub] + [sub for _, sub in self.subs]
         with FastSpinner(self.node, subs) as executor:
             self.node.trigger_configure()
             if self.autostart:
