@@ -107,7 +107,6 @@ class PlantNode:
         self.applied_pub = TaggedPublisher(node, topics.APPLIED,
                                            topics.layout(topics.APPLIED, n_actuators=self.Na), qos)
         self.clock_pub = node.create_publisher(Clock, topics.CLOCK, qos) if self.lockstep else None
-        self._keep_all = self.lockstep and not p['qos_depth']   # data_qos: keep-all
         self._clock_msg = Clock()
         self.status_pub = node.create_publisher(String, topics.PLANT_STATUS, latched_qos())
         self._String = String
@@ -312,7 +311,8 @@ class PlantNode:
         if self.clock_pub is not None:
             t_ns = sample_time_ns(k, self.rate)
             self._clock_msg.clock.sec, self._clock_msg.clock.nanosec = divmod(t_ns, 1_000_000_000)
-            error = publish_reliably(self.clock_pub, self._clock_msg, self._keep_all)
+            # /clock has the data topics' QoS: keep-all exactly when the sensor's is
+            error = publish_reliably(self.clock_pub, self._clock_msg, self.sensor_pub.keep_all)
             if error:
                 self._safe_stop('failed', f'{topics.CLOCK} for sample {k} could not be published '
                                 f'({error})')

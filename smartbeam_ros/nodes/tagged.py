@@ -59,14 +59,14 @@ class TaggedPublisher:
         self._msg = make_array([0.0] * dims[0][2], list(dims) + [(sample_label(0, ''), 1, 1)])
         self._tag = self._msg.layout.dim[-1]
         self._pub = node.create_publisher(Float64MultiArray, topic, qos)
-        self._keep_all = qos.history == HistoryPolicy.KEEP_ALL
+        self.keep_all = qos.history == HistoryPolicy.KEEP_ALL   # lockstep: wait, never drop
         self.topic = topic
         self.failures = Drops(node, topic, what='could not publish on')
 
     def publish(self, values, k: int, run: str) -> None:
         self._msg.data = [float(v) for v in values]
         self._tag.label = sample_label(k, run)
-        error = publish_reliably(self._pub, self._msg, self._keep_all)
+        error = publish_reliably(self._pub, self._msg, self.keep_all)
         if error:
             self.failures.drop(f'publish of sample {k} failed: {error}')
 
