@@ -269,13 +269,15 @@ def node_parameters(cfg: RunConfig, out_dir: str, run_id: str, allow_unstable: b
                      'cpu_dma_latency': -1 if lockstep else 0},
         # Only the recorder keeps simulated time (its receive times); the controller and the
         # force need no /clock of rclpy's own, one delivery less per step each.
+        # Their first samples wait until plant and recorder have matched their publishers.
         CONTROLLER_NODE: {'use_sim_time': False, 'qos_depth': qos_depth,
-                          'realtime_priority': priority,
+                          'realtime_priority': priority, 'wait_for_recorder': True,
                           # the run-time stability guard checks on the plant, as the start-up check
                           'stability.plant_model': json.dumps(plant_model),
                           'stability.allow_unstable': bool(allow_unstable)},
         DISTURBANCE_NODE: {'use_sim_time': False, 'trigger': 'clock' if lockstep else 'timer',
-                           'qos_depth': qos_depth, 'realtime_priority': force_priority},
+                           'qos_depth': qos_depth, 'realtime_priority': force_priority,
+                           'wait_for_recorder': True},
         RECORDER_NODE: {'use_sim_time': lockstep, 'output': os.path.abspath(out_dir),
                         'run_config': json.dumps(run_config), 'qos_depth': qos_depth},
     }

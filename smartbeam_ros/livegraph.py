@@ -39,6 +39,7 @@ from .runconfig import RunConfig
 NODES = (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE, RECORDER_NODE)
 _READY_S = 30.0          # the recorder's 'ready' after activate (discovery of a new graph)
 _CLOSE_S = 20.0          # the recorder's 'closed' after the plant's end
+_INACTIVE_S = 10.0       # plant and recorder back to inactive after the run before
 _SLACK_S = 5.0
 _ATTACH_S = 30.0         # attach: how long each node may take to appear
 # Set by the launcher per graph, not by the run: not compared between runs.
@@ -247,6 +248,11 @@ class LiveGraph:
             result.errors.append(f'{exc}; the run was not started')
             return
         lap('alive')
+        busy = self._still_active(_INACTIVE_S)
+        if busy:
+            result.errors.append(f'{busy}; the run was not started')
+            return
+        lap('inactive')
         values = run_values(cfg, run_id, out_dir)
         try:
             client.set_many_atomically(values)
@@ -295,6 +301,25 @@ class LiveGraph:
                                  f'{_CLOSE_S:g} s' + self._dead_suffix())
         elif not closed.endswith(' complete'):
             result.errors.append(f'recorder_node closed an incomplete bag ({out_dir})')
+
+    def _still_active(self, timeout: float) -> str | None:
+        """Until plant and recorder are back to inactive after their last run (None), or which
+        is not. Each announces the end of a run before it deactivates; a run set up in between
+        had its between-runs parameters refused ("fixed while a run is in progress")."""
+        deadline = time.monotonic() + timeout
+        waiting = [PLANT_NODE, RECORDER_NODE]
+        while waiting:
+            try:
+                state = self.client.get_state(waiting[0], 2.0)
+            except ConfigError as exc:
+                return str(exc)
+            if state == 'inactive':
+                waiting.pop(0)
+            elif time.monotonic() > deadline:
+                return f"{waiting[0]} is still '{state}' {timeout:g} s after its last run"
+            else:
+                self.client.spin(0.01)
+        return None
 
     def _alive(self) -> bool:
         return self._dead() is None

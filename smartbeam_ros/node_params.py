@@ -32,6 +32,10 @@ TEARDOWN_LIMIT_S = 5.0
 # The recorder's wait, after the plant's end, for the last messages its check says it must hold.
 RECORDER_DRAIN_TIMEOUT_S = 10.0
 TEARDOWN_SIGNAL = signal.SIGALRM
+# A controller or disturbance with wait_for_recorder waits at most this long, before its first
+# sample of a run, for its readers to match (less than the plant's default step_timeout, so a
+# reader that never matches shows as missing samples in the bag, not as a silent peer).
+MATCH_WAIT_S = 3.0
 
 MODES = ('lockstep', 'realtime')
 ALL_TOPICS = '*'
@@ -131,8 +135,18 @@ PEER_PLANT = peer_param('plant', PLANT_NODE)
 PEER_CONTROLLER = peer_param('controller', CONTROLLER_NODE)
 PEER_DISTURBANCE = peer_param('disturbance', DISTURBANCE_NODE)
 
+# DDS matches a writer to a reader separately from the reader to the writer: the recorder's
+# 'ready' says its readers know every writer, not that the writers know its readers, and a
+# sample published before that is never delivered to it (volatile durability).
+PEER_WAIT_FOR_RECORDER = ParamSpec(
+    'wait_for_recorder', False, 'bool',
+    "Before its first sample of a run, wait (at most 3 s) until this node's per-sample "
+    'publishers have matched the plant and recorder_node as readers (a sample published before '
+    'a writer has matched a reader never reaches it)')
+
 CONTROLLER_LOOP_PARAMS = spec_table([
     PEER_PLANT,
+    PEER_WAIT_FOR_RECORDER,
     ParamSpec('queued_samples', 'newest', 'string',
               'When several sensor samples are queued: newest computes from the newest and skips the '
               'older ones (real time: never act on stale data); all answers each one in order '
@@ -147,6 +161,7 @@ CONTROLLER_LOOP_PARAMS = spec_table([
 
 # The disturbance node's own loop (the force itself is disturbance.DISTURBANCE_PARAMS).
 DISTURBANCE_LOOP_PARAMS = spec_table([
+    PEER_WAIT_FOR_RECORDER,
     ParamSpec('trigger', 'clock', 'string',
               'clock: one value per /clock tick (lockstep); timer: own wall-clock timer (real time)',
               choices=('clock', 'timer')),

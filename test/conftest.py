@@ -2,7 +2,9 @@
 and a tester rclpy node (own context) for tests that talk to node processes."""
 import itertools
 import os
+import signal
 import sys
+import time
 
 import pytest
 
@@ -12,6 +14,10 @@ os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 # The tests' own ROS nodes get the Fast DDS profile the CLI gives its process (20 ms heartbeats).
 from smartbeam_ros.locations import with_fastdds_profile  # noqa: E402
 with_fastdds_profile(os.environ)
+
+# Every process this session starts carries this mark, so a leak check can find (and end) its
+# own processes and no one else's.
+os.environ['SMARTBEAM_TEST_SESSION'] = str(os.getpid())
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 _domains = itertools.count()
@@ -27,12 +33,47 @@ def next_domain_id() -> int:
     return _FIRST + (os.getpid() * 13 + next(_domains)) % _COUNT
 
 
+def session_processes(domain: int) -> list[tuple[int, str]]:
+    """(pid, command line) of the processes this test session started that are still in
+    ``domain`` (by their environment, as they were started)."""
+    found = []
+    mark = f'SMARTBEAM_TEST_SESSION={os.getpid()}'
+    for entry in os.listdir('/proc'):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            with open(f'/proc/{entry}/environ', 'rb') as f:
+                env = f.read().decode(errors='replace').split('\0')
+            with open(f'/proc/{entry}/cmdline', 'rb') as f:
+                cmd = f.read().decode(errors='replace').replace('\0', ' ').strip()
+        except OSError:
+            continue
+        if mark in env and f'ROS_DOMAIN_ID={domain}' in env:
+            found.append((int(entry), cmd))
+    return found
+
+
 @pytest.fixture
 def ros_domain(monkeypatch):
-    """A fresh ROS_DOMAIN_ID for this test and the processes it starts."""
+    """A fresh ROS_DOMAIN_ID for this test and the processes it starts.
+
+    A test must stop what it started: a process of this session still in the domain 10 s after
+    the test is ended here and the test errors, naming it (a leaked node once made a later test
+    on the same domain, 100 tests on, fail in CI)."""
     domain = next_domain_id()
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain))
-    return domain
+    yield domain
+    deadline = time.monotonic() + 10.0
+    while session_processes(domain) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    leaked = session_processes(domain)
+    for pid, _ in leaked:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+    assert not leaked, f'processes left running in domain {domain}: ' + '; '.join(
+        f'{pid} {cmd[:120]}' for pid, cmd in leaked)
 
 
 @pytest.fixture

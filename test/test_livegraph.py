@@ -77,6 +77,30 @@ def test_a_run_needing_another_rate_restarts_the_graph(tmp_path, ros_domain):
     assert_bag_equals_oracle(tmp_path / 'b', other)
 
 
+def test_a_run_set_up_while_the_plant_is_still_in_a_run_waits_for_it(tmp_path, ros_domain):
+    """Plant and recorder announce a run's end before they are back to inactive (the plant
+    keeps serving 0.3 s so late readers get its final status). A run set up in that window had
+    its between-runs parameters refused ("amplifier.voltage_limit is fixed while a run is in
+    progress", seen under load in the six-run test). Here the window is made wide: a 3 s run
+    is started by hand (not recorded), and the next run is asked for at once: it waits until
+    plant and recorder are inactive, then runs and equals the oracle."""
+    from smartbeam_ros.livegraph import run_values
+    from smartbeam_ros.node_params import PLANT_NODE
+    from smartbeam_ros.topics import new_run_id
+    first = cfg_for('pd', 'impulse', duration=3.0)
+    with LiveGraph(ros_domain) as live:
+        live.start(first)
+        values = run_values(first, new_run_id(), str(tmp_path / 'a'))
+        values[PLANT_NODE]['wait_for_recorder'] = False
+        live.client.set_many_atomically(values)
+        live.client.change_state(PLANT_NODE, 'activate')
+        nxt = cfg_for('psmc_aac', 'impulse', duration=0.1, overrides={'amplifier.voltage_limit': 30.0})
+        result = live.run(nxt, str(tmp_path / 'b'))
+        assert result.ok, result.errors
+        assert result.timing['inactive'] > 0.5   # it did wait for the run by hand
+    assert_bag_equals_oracle(tmp_path / 'b', nxt)
+
+
 def test_a_node_that_died_between_runs_is_reported_and_nothing_runs(tmp_path, ros_domain):
     cfg = cfg_for('pd', 'impulse', duration=0.2)
     with LiveGraph(ros_domain) as live:

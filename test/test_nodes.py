@@ -134,6 +134,41 @@ def test_controller_drops_malformed_sensor_messages(tester, ros_domain, tmp_path
         assert reason in out, (reason, out[-2000:])
 
 
+@pytest.mark.parametrize('wait', [False, True])
+def test_controller_holds_its_first_sample_until_plant_and_recorder_have_matched(wait, tester, ros_domain,
+                                                                                  tmp_path):
+    """DDS matches a writer to a reader separately from the reader to the writer, and a sample
+    published before the writer matched a reader never reaches it. Here the readers of the
+    command (plant and recorder) and of the diagnostics appear 1 s after sample 0 came in.
+    Without wait_for_recorder they never get sample 0 (the fault: a run under load lost its
+    first 78 commands to the recorder); with it the controller waits for two readers of the
+    command and one of the diagnostics, and each gets sample 0."""
+    from std_msgs.msg import Float64MultiArray
+    from smartbeam_ros.qos import data_qos
+    proc = Proc('controller_node', ['--ros-args', '-p', 'controller_type:=pd', '-p', 'peers.plant:=tester',
+                                    '-p', f'wait_for_recorder:={str(wait).lower()}'], ros_domain, tmp_path)
+    try:
+        wait_node(tester, 'controller_node', proc)
+        pub = _array_pub(tester, '/beam/sensor_voltage')
+        assert spin_until(tester, lambda: pub.get_subscription_count() >= 1)
+        pub.publish(tagged([10.0, -5.0], 0, 'r1'))
+        spin_until(tester, lambda: False, 1.0)
+        got = {name: [] for name in ('plant', 'recorder', 'diagnostics')}
+        for name, topic in (('plant', '/beam/actuator_voltage'), ('recorder', '/beam/actuator_voltage'),
+                            ('diagnostics', '/beam/controller_diagnostics')):
+            tester.create_subscription(Float64MultiArray, topic,
+                                       lambda m, into=got[name]: into.append(tag_of(m)), data_qos())
+        spin_until(tester, lambda: all(got.values()), 5.0)
+        spin_until(tester, lambda: False, 0.5)   # anything else would arrive now
+    finally:
+        assert proc.stop() == 0
+    if wait:
+        assert got == {name: [(0, 'r1')] for name in got}, got
+        assert 'publishing anyway' not in proc.text()
+    else:
+        assert got == {name: [] for name in got}, got
+
+
 def test_plant_refuses_bad_and_foreign_inputs_and_never_applies_them(tester, ros_domain, tmp_path):
     """The tester plays controller and disturbance (the plant's configured peers); every answer
     is preceded by junk of its own and by plausible messages from a foreign node. The run

@@ -60,6 +60,34 @@ def _wait_nodes(domain, n, timeout=60.0):
     return len(node_pids(domain)) >= n
 
 
+def _nodes_up(p, domain, n=4):
+    """'' once ``n`` nodes of ``domain`` run at once, else what `smartbeam run` (``p``) said
+    (it is ended): a failure names its cause instead of a bare False."""
+    if _wait_nodes(domain, n):
+        return ''
+    if p.poll() is None:
+        p.kill()
+    out, err = p.communicate(timeout=30)
+    return f'{len(node_pids(domain))} of {n} nodes up; exit {p.returncode}; {out[-800:]} {err[-1500:]}'
+
+
+def _node_states(pids) -> str:
+    """Command, state and wait channel of each process, for a failure message."""
+    lines = []
+    for pid in pids:
+        try:
+            with open(f'/proc/{pid}/cmdline', 'rb') as f:
+                cmd = f.read().split(b'\0')[1].decode(errors='replace').rsplit('/', 1)[-1]
+            with open(f'/proc/{pid}/stat') as f:
+                state = f.read().rsplit(')', 1)[1].split()[0]
+            with open(f'/proc/{pid}/wchan') as f:
+                wchan = f.read()
+        except (OSError, IndexError):
+            continue
+        lines.append(f'{pid} {cmd} state {state} wchan {wchan}')
+    return '; '.join(lines)
+
+
 def _wait_gone(domain, timeout=20.0):
     deadline = time.monotonic() + timeout
     while node_pids(domain) and time.monotonic() < deadline:
@@ -198,13 +226,20 @@ def test_realtime_impulse_matches_lockstep(tmp_path, ros_domain):
 def test_two_realtime_graphs_at_once(tmp_path, ros_domain):
     """Two real-time runs side by side on two domains: each is complete, or fails loudly with
     a non-zero exit; both end in bounded time."""
+    from conftest import next_domain_id
+    domains = [ros_domain, next_domain_id()]   # both in the test range (ports below 32768)
     procs = [(_cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '5', '--mode', 'realtime',
-                   '--out', str(tmp_path / f'rt{i}'), '--json', '--domain-id', str(ros_domain + 100 * i)), i)
+                   '--out', str(tmp_path / f'rt{i}'), '--json', '--domain-id', str(domains[i]),
+                   '--keep-logs', str(tmp_path / f'logs{i}')), i)
              for i in (0, 1)]
     start = time.monotonic()
     try:
         for p, i in procs:
-            stdout, stderr = p.communicate(timeout=5 + 120)
+            try:
+                stdout, stderr = p.communicate(timeout=max(5 + 120 - (time.monotonic() - start), 1))
+            except subprocess.TimeoutExpired:
+                logs = {f.name: f.read_text()[-600:] for f in (tmp_path / f'logs{i}').glob('*.log')}
+                pytest.fail(f'graph {i} did not end: {_node_states(node_pids(domains[i]))}; logs {logs}')
             report = json.loads(stdout)
             if p.returncode == 0:
                 assert report['ok'] and report['complete'] is True
@@ -215,7 +250,7 @@ def test_two_realtime_graphs_at_once(tmp_path, ros_domain):
         for p, i in procs:
             if p.poll() is None:
                 p.kill()
-            _kill_all(ros_domain + 100 * i)
+            _kill_all(domains[i])
     assert time.monotonic() - start < 5 + 120
 
 
@@ -231,7 +266,8 @@ def test_a_node_killed_mid_run(victim, mode, tmp_path, ros_domain):
     p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '10', '--mode', mode,
              '--out', str(out), '--json', '--domain-id', str(ros_domain))
     try:
-        assert _wait_nodes(ros_domain, 4)
+        up = _nodes_up(p, ros_domain)
+        assert not up, up
         mcap = out / 'bag_0.mcap'
         deadline = time.monotonic() + 60
         while (not mcap.exists() or mcap.stat().st_size < 200_000) and time.monotonic() < deadline:
@@ -271,12 +307,13 @@ def test_sigterm_of_smartbeam_run_stops_every_node(tmp_path, ros_domain):
     p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '120', '--mode', 'realtime',
              '--out', str(tmp_path / 'long'), '--domain-id', str(ros_domain))
     try:
-        assert _wait_nodes(ros_domain, 4)
+        up = _nodes_up(p, ros_domain)
+        assert not up, up
         time.sleep(2.0)
         p.send_signal(signal.SIGTERM)
         p.communicate(timeout=60)
         assert p.returncode != 0
-        assert _wait_gone(ros_domain, 10.0), node_pids(ros_domain)
+        assert _wait_gone(ros_domain, 10.0), _node_states(node_pids(ros_domain))
         assert not BagReader(str(tmp_path / 'long')).truncated  # closed by the recorder
     finally:
         if p.poll() is None:
@@ -288,10 +325,11 @@ def test_nodes_exit_when_smartbeam_run_is_killed(tmp_path, ros_domain):
     p = _cli('run', '--controller', 'pd', '--disturbance', 'sine', '--duration', '120',
              '--out', str(tmp_path / 'long'), '--domain-id', str(ros_domain))
     try:
-        assert _wait_nodes(ros_domain, 4)
+        up = _nodes_up(p, ros_domain)
+        assert not up, up
         p.kill()  # SIGKILL: no chance to stop anything itself
         p.wait()
-        assert _wait_gone(ros_domain, 15.0), node_pids(ros_domain)
+        assert _wait_gone(ros_domain, 15.0), _node_states(node_pids(ros_domain))
     finally:
         _kill_all(ros_domain)
 

@@ -32,14 +32,14 @@ import sys
 import numpy as np
 
 from .. import topics
-from ..node_params import CONTROLLER_NODE, node_table
+from ..node_params import CONTROLLER_NODE, MATCH_WAIT_S, node_table
 from ..params import ConfigError
 from ..qos import data_qos, events_qos
 from ..steps import Refused
 from .common import FastSpinner, apply_realtime_priority, run_node
 from .estop import EmergencyStop
 from .parameters import install_validator, make_node
-from .tagged import Held, TaggedInput, TaggedPublisher
+from .tagged import Held, TaggedInput, TaggedPublisher, wait_for_readers
 
 SUMMARY = ('Modal vibration controller (off, pd, psmc_aac): sensor voltages in, actuator '
            'voltages out, one answer per sample.')
@@ -86,6 +86,8 @@ class ControllerNode:
         self.every_sample = p['queued_samples'] == 'all'
         self.pending = None            # the newest sample of the current batch
         self.last = None               # (k, run) of the last sample answered
+        self.wait_for_recorder = p['wait_for_recorder']
+        self._matched_run = None       # the run whose readers were waited for
         self.skipped = 0
         self.steps = 0
         apply_realtime_priority(node, p['realtime_priority'])
@@ -179,6 +181,10 @@ class ControllerNode:
                 # nothing (in lockstep the plant waits for an answer).
                 self.sensor.drops.drop(f'control step failed ({exc}); sent zero actuation', 'failed')
                 v_a = np.zeros(self.Na)
+        if self.wait_for_recorder and run != self._matched_run:
+            # the plant and the recorder read the command, the recorder the diagnostics
+            self._matched_run = run
+            wait_for_readers(self.node, [(self.act_pub, 2), (self.diag_pub, 1)], MATCH_WAIT_S)
         self.act_pub.publish(v_a, k, run)
         self.diag_pub.publish(self.controller.last_diagnostics_array.ravel(), k, run)
         self.last = (k, run)

@@ -32,13 +32,13 @@ import sys
 import time
 
 from .. import topics
-from ..node_params import DISTURBANCE_NODE, node_table
+from ..node_params import DISTURBANCE_NODE, MATCH_WAIT_S, node_table
 from ..qos import data_qos, events_qos, latched_qos
 from ..simulation import sample_time_ns
 from ..steps import PeerFilter
 from .common import FastSpinner, apply_realtime_priority, run_node, running
 from .parameters import install_validator, make_node
-from .tagged import Drops, TaggedPublisher
+from .tagged import Drops, TaggedPublisher, wait_for_readers
 
 SUMMARY = 'Disturbance force h(t) (impulse, sine, none) for the beam, per /clock tick or on a timer.'
 
@@ -95,6 +95,9 @@ class DisturbanceNode:
         if status.get('state') == 'running':
             if self.run is not None and status.get('run') == self.run.get('run'):
                 return   # the same run resumed after a hold: nothing starts again
+            if self.p['wait_for_recorder']:
+                # before any value of the run: the plant and the recorder read the force
+                wait_for_readers(self.node, [(self.pub, 2)], MATCH_WAIT_S)
             self.run = status
             self._k_next = 0
             # A plant that does not list its holds has none this node could stop short of.

@@ -476,8 +476,9 @@ class PlantNode:
         if self.sensor_pub.publisher.get_subscription_count() < 1 + rec:
             missing.append(f'{1 + rec} subscribers on {topics.SENSOR} ({self.p["peers.controller"]}'
                            + (', recorder_node)' if rec else ')'))
-        if rec and self.state_pub.publisher.get_subscription_count() < 1:
-            missing.append(f'a subscriber on {topics.MODAL_STATE} (recorder_node)')
+        for pub in (self.state_pub, self.applied_pub):
+            if rec and pub.publisher.get_subscription_count() < 1:
+                missing.append(f'a subscriber on {pub.topic} (recorder_node)')
         for inp in (self.act, self.dist):
             inp.refresh(force=True)
             if not inp.peers.gids:

@@ -16,6 +16,7 @@ import math
 import time
 
 from ..steps import PeerFilter, Refused, SequenceWatch
+from .common import STOP
 
 _HOLD_LIMIT = 5000      # messages of publishers discovery has not named yet, per input
 from ..topics import parse_sample_label, sample_label
@@ -28,17 +29,20 @@ class Held(Exception):
     """A message kept until discovery says whose publisher sent it (TaggedInput.released)."""
 
 
-_BACKPRESSURE_TRIES = 50   # a keep-all write blocks up to 100 ms each (Fast DDS max_blocking_time)
+# How long a keep-all (lockstep) publish waits for a reader to make room before the sample is
+# given up. Each try blocks up to Fast DDS's max_blocking_time (100 ms); 5 s once ran out
+# in the full test suite for a reader that had just been resumed on a loaded machine.
+_BACKPRESSURE_S = 10.0
 
 
 def publish_reliably(pub, msg, keep_all: bool) -> str | None:
     """Publish ``msg``; on a keep-all (lockstep) publisher whose history is full of samples a
     reader has not acknowledged yet, wait for room instead of dropping the sample (the
-    back-pressure keep-all stands for), at most about 5 s. None when sent, else why not;
+    back-pressure keep-all stands for), at most about 10 s. None when sent, else why not;
     a shut-down context raises."""
     import rclpy
-    error = None
-    for _ in range(_BACKPRESSURE_TRIES if keep_all else 1):
+    deadline = time.monotonic() + _BACKPRESSURE_S
+    while True:
         try:
             pub.publish(msg)
             return None
@@ -46,7 +50,21 @@ def publish_reliably(pub, msg, keep_all: bool) -> str | None:
             if not rclpy.ok():
                 raise
             error = str(exc).splitlines()[0][:80]
-    return error
+        if not keep_all or time.monotonic() > deadline or STOP.is_set():
+            return error   # a node asked to stop does not wait on a reader (its end is bounded)
+        time.sleep(0.001)   # never a busy loop, should a refusal not block
+
+
+def wait_for_readers(node, wanted, timeout: float) -> None:
+    """Before a node's first sample of a run: until each (TaggedPublisher, readers) in
+    ``wanted`` has matched that many subscriptions, at most ``timeout`` in all. A reader not
+    matched in time is logged here; what it misses, the recorder reports as missing samples."""
+    deadline = time.monotonic() + timeout
+    for pub, readers in wanted:
+        if not pub.wait_matched(readers, max(deadline - time.monotonic(), 0.0)):
+            node.get_logger().error(
+                f'{pub.topic}: {pub.publisher.get_subscription_count()} of {readers} readers matched '
+                f'after {timeout:g} s; publishing anyway')
 
 
 class TaggedPublisher:
@@ -62,6 +80,16 @@ class TaggedPublisher:
         self.keep_all = qos.history == HistoryPolicy.KEEP_ALL   # lockstep: wait, never drop
         self.topic = topic
         self.failures = Drops(node, topic, what='could not publish on')
+
+    def wait_matched(self, readers: int, timeout: float) -> bool:
+        """Until this writer has matched at least ``readers`` subscriptions (False after
+        ``timeout``): only a matched reader is sent what is published (volatile durability)."""
+        deadline = time.monotonic() + timeout
+        while self._pub.get_subscription_count() < readers:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.005)
+        return True
 
     def publish(self, values, k: int, run: str) -> None:
         self._msg.data = [float(v) for v in values]
