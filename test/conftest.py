@@ -15,6 +15,13 @@ os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
 from smartbeam_ros.locations import with_fastdds_profile  # noqa: E402
 with_fastdds_profile(os.environ)
 
+# Tests press Ctrl-C (SIGINT) on commands as a user at a terminal does. A suite started in
+# the background of a non-interactive shell (`make test &`) inherits SIGINT ignored and would
+# pass that on to every command it starts, which then rightly keeps ignoring it; a Python
+# handler here is reset to the default in each child at exec.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
 # Every process this session starts carries this mark, so a leak check can find (and end) its
 # own processes and no one else's.
 os.environ['SMARTBEAM_TEST_SESSION'] = str(os.getpid())
