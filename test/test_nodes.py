@@ -332,3 +332,65 @@ def test_the_cpu_wakeup_latency_request_is_the_kernels_while_held_and_gone_after
     assert kernel_value() == before
     request.PATH = '/proc/self'              # a path nobody can write a request to
     assert request.hold(node, 0) is False and 'not applied' in node.logger.warnings[-1]
+
+
+# ------------------------------------------------------------------ between runs
+def _idle_spinner_node(domain):
+    """A node served by FastSpinner as the nodes are: one hot subscription, its parameter
+    services, a timer; in a context of its own."""
+    import rclpy
+    from std_msgs.msg import Float64
+    from smartbeam_ros.nodes.common import FastSpinner
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node('served', context=ctx)
+    sub = node.create_subscription(Float64, '/hot', lambda msg: None, 10)
+    return ctx, node, FastSpinner(node, [sub])
+
+
+def _spin_once_in_thread(spinner, timeout):
+    import threading
+    t = threading.Thread(target=spinner.spin_once, args=(timeout,), daemon=True)
+    t.start()
+    return t
+
+
+def test_an_idle_node_answers_a_service_call_without_waiting_out_its_wait(tester, ros_domain):
+    """Between runs no hot message wakes a node: its services must (a graph that stays up
+    made 6-8 calls per run, each waiting up to 50-100 ms for the wait to time out)."""
+    from rcl_interfaces.srv import ListParameters
+    ctx, node, spinner = _idle_spinner_node(ros_domain)
+    try:
+        client = tester.create_client(ListParameters, '/served/list_parameters')
+        assert spin_until(tester, client.service_is_ready, 30.0)
+        spinner.spin_once(0.0)       # the first wait, before any request
+        waiting = _spin_once_in_thread(spinner, 120.0)
+        future = client.call_async(ListParameters.Request())
+        assert spin_until(tester, future.done, 30.0), 'the idle node did not answer within 30 s'
+        waiting.join(30.0)
+        assert not waiting.is_alive(), 'the request was answered but did not end the wait'
+        assert 'use_sim_time' in future.result().result.names
+    finally:
+        spinner.destroy()
+        node.destroy_node()
+        ctx.try_shutdown()
+
+
+def test_an_idle_node_runs_its_timers_when_they_are_due(ros_domain):
+    """A timer of an idle node (the recorder's readiness check) is due: the wait ends then,
+    not at its timeout."""
+    import threading
+    ctx, node, spinner = _idle_spinner_node(ros_domain)
+    fired = threading.Event()
+    timer = node.create_timer(0.2, fired.set)
+    try:
+        spinner.spin_once(0.0)
+        waiting = _spin_once_in_thread(spinner, 120.0)
+        waiting.join(30.0)
+        assert not waiting.is_alive(), 'a 0.2 s timer did not end a 120 s wait within 30 s'
+        assert fired.is_set()
+    finally:
+        node.destroy_timer(timer)
+        spinner.destroy()
+        node.destroy_node()
+        ctx.try_shutdown()

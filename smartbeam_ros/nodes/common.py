@@ -233,6 +233,9 @@ class FastSpinner:
         self._last_service = 0
         self._info = [_wants_info(s.callback) for s in self.subs]
         self.on_batch = on_batch  # called after messages may have been taken
+        self._idle = True         # the last wait brought no hot message
+        from rclpy.exceptions import InvalidHandle
+        self._InvalidHandle = InvalidHandle
 
     def __enter__(self):
         return self
@@ -240,11 +243,28 @@ class FastSpinner:
     def __exit__(self, *exc):
         self.destroy()
 
+    def _held(self, held: ExitStack, entities) -> list:
+        handles = []
+        for e in entities:
+            try:
+                held.enter_context(e.handle)
+                handles.append(e.handle)
+            except self._InvalidHandle:
+                pass  # destroyed meanwhile: nothing to wait for
+        return handles
+
     def spin_once(self, timeout_sec: float) -> None:
         ctx = self.node.context
         if not ctx.ok():
             return
         took = False
+        # Idle and waiting long (between runs): the node's services, clients, timers and
+        # other subscriptions wake this wait too, so a request is answered at once, not when
+        # the wait times out (every phase of a graph that stays up paid up to 50-100 ms per
+        # call). In a run's hot loop they are served every service_period instead: keeping
+        # them out of the wait set keeps the per-sample wait cheap.
+        idle = self._idle and timeout_sec * 1e9 >= self.service_period_ns
+        other_ready = False
         with ExitStack() as held:
             held.enter_context(ctx.handle)
             handles = [s.handle for s in self.subs]
@@ -252,13 +272,30 @@ class FastSpinner:
                 held.enter_context(h)
             sigint = self.sigint.handle
             held.enter_context(sigint)
-            ws = self._rclpy.WaitSet(len(handles), 1, 0, 0, 0, 0, ctx.handle)
+            subs, timers, clients, services = handles, [], [], []
+            if idle:
+                hot = set(id(s) for s in self.subs)
+                subs = handles + self._held(held, [s for s in self.node.subscriptions if id(s) not in hot])
+                timers = self._held(held, self.node.timers)
+                clients = self._held(held, self.node.clients)
+                services = self._held(held, self.node.services)
+            ws = self._rclpy.WaitSet(len(subs), 1, len(timers), len(clients), len(services), 0, ctx.handle)
             ws.clear_entities()
-            for h in handles:
+            for h in subs:
                 ws.add_subscription(h)
+            for h in timers:
+                ws.add_timer(h)
+            for h in clients:
+                ws.add_client(h)
+            for h in services:
+                ws.add_service(h)
             ws.add_guard_condition(sigint)
             ws.wait(int(max(timeout_sec, 0.0) * 1e9))
             ready = ws.get_ready_entities('subscription')
+            if idle:
+                other_ready = bool(len(ready) > sum(1 for h in handles if h.pointer in ready)
+                                   or ws.get_ready_entities('timer') or ws.get_ready_entities('client')
+                                   or ws.get_ready_entities('service'))
             if ready:
                 for s, h, with_info in zip(self.subs, handles, self._info):
                     if h.pointer not in ready:
@@ -272,10 +309,11 @@ class FastSpinner:
                             s.callback(taken[0], taken[1])
                         else:
                             s.callback(taken[0])
+        self._idle = not took
         if took and self.on_batch is not None:
             self.on_batch()
         now = time.monotonic_ns()
-        if now - self._last_service >= self.service_period_ns and ctx.ok():
+        if (other_ready or now - self._last_service >= self.service_period_ns) and ctx.ok():
             self._last_service = now
             self.executor.spin_once(timeout_sec=0.0)
             # The executor waits on every entity of the node, the hot subscriptions
