@@ -26,8 +26,9 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
-from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, LIVE_NODE, PLANT_NODE,
-                          RECORDER_DRAIN_TIMEOUT_S, RECORDER_NODE, TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL)
+from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, FIFO_DROPPED_LOG, LIVE_NODE,
+                          PLANT_NODE, RECORDER_DRAIN_TIMEOUT_S, RECORDER_NODE, TEARDOWN_LIMIT_S,
+                          TEARDOWN_SIGNAL)
 from .params import ConfigError
 from .runconfig import RunConfig
 
@@ -477,6 +478,9 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
         result.steps = result.plant_stats.get('steps', result.steps)
         result.realtime = result.plant_stats.get('realtime')
     for p in graph.procs:
+        dropped = p.log_line(FIFO_DROPPED_LOG)
+        if dropped:
+            result.warnings.append(f'{p.name}: {dropped}')
         code = p.popen.returncode
         if code == 0:
             continue

@@ -56,6 +56,18 @@ class Proc:
             return ''
         return ' | '.join(text[-n:])
 
+    def log_line(self, marker: str) -> str | None:
+        """The first line of the process's log that holds ``marker`` from there on, if any."""
+        try:
+            with open(self.log_path, encoding='utf-8', errors='replace') as f:
+                for line in f:
+                    at = line.find(marker)
+                    if at >= 0:
+                        return line[at:].strip()
+        except OSError:
+            pass
+        return None
+
 
 class Graph:
     """A supervised set of node processes."""

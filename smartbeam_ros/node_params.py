@@ -32,6 +32,9 @@ TEARDOWN_LIMIT_S = 5.0
 # The recorder's wait, after the plant's end, for the last messages its check says it must hold.
 RECORDER_DRAIN_TIMEOUT_S = 10.0
 TEARDOWN_SIGNAL = signal.SIGALRM
+# How a node's log says it gave up SCHED_FIFO after a runaway thread (nodes.common); the
+# launcher reports such a line as a warning of the run.
+FIFO_DROPPED_LOG = 'realtime: SCHED_FIFO dropped'
 # A controller or disturbance with wait_for_recorder waits at most this long, before its first
 # sample of a run, for its readers to match (less than the plant's default step_timeout, so a
 # reader that never matches shows as missing samples in the bag, not as a silent peer).
@@ -56,7 +59,9 @@ QOS_DEPTH = ParamSpec('qos_depth', 0, 'int',
 # Real time on a loaded machine: the loop's two ends may run under SCHED_FIFO.
 REALTIME_PRIORITY = ParamSpec('realtime_priority', 0, 'int',
                               'SCHED_FIFO priority for every thread of the node (0: normal '
-                              'scheduling; needs CAP_SYS_NICE, else a warning and normal scheduling)',
+                              'scheduling; needs CAP_SYS_NICE, else a warning and normal scheduling; '
+                              'a thread that runs 0.5 s without blocking drops the node to normal '
+                              'scheduling)',
                               low=0, high=98)
 
 PLANT_LOOP_PARAMS = spec_table([

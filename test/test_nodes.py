@@ -7,6 +7,7 @@ stopped in a finally block.
 import math
 import os
 import subprocess
+import sys
 
 import pytest
 
@@ -394,3 +395,54 @@ def test_an_idle_node_runs_its_timers_when_they_are_due(ros_domain):
         spinner.destroy()
         node.destroy_node()
         ctx.try_shutdown()
+
+
+_FIFO_CHILD = '''
+import os, sys, time
+from smartbeam_ros.nodes import common
+class Log:
+    def info(self, m): print('log', m, flush=True)
+    warning = error = info
+class Node:
+    def get_logger(self): return Log()
+assert common.apply_realtime_priority(Node(), 1)
+print('policy', os.sched_getscheduler(0), flush=True)
+# healthy: short work, then a block at every "sample", for 1.5 s
+end = time.monotonic() + 1.5
+while time.monotonic() < end:
+    t = time.monotonic()
+    while time.monotonic() - t < 2e-4:
+        pass
+    time.sleep(5e-4)
+print('healthy', len(common.FIFO_DROPPED), os.sched_getscheduler(0), flush=True)
+if sys.argv[1] == 'python':
+    end = time.monotonic() + 30
+    while not common.FIFO_DROPPED and time.monotonic() < end:
+        pass   # a runaway in bytecode: the SIGXCPU handler runs
+    print('runaway', len(common.FIFO_DROPPED), os.sched_getscheduler(0), flush=True)
+else:
+    sum(range(10 ** 13))   # a runaway in C holding the GIL: no handler can run
+    print('survived', flush=True)
+'''
+
+
+@pytest.mark.parametrize('where', ['python', 'c'])
+def test_a_runaway_sched_fifo_node_gives_the_machine_back(where):
+    """A node under SCHED_FIFO whose thread stops blocking (a loop that cannot keep up, the
+    middleware spinning) once took 95 % of both cores for minutes: the recorder, the launcher
+    and SIGTERM starved. A loop that blocks at every sample keeps SCHED_FIFO; a runaway in
+    Python drops to normal scheduling and says why; one in C that holds the GIL is killed by
+    the kernel at RLIMIT_RTTIME's hard limit."""
+    from smartbeam_ros.nodes.common import RT_RUNAWAY_HARD_US
+    p = subprocess.run([sys.executable, '-c', _FIFO_CHILD, where], capture_output=True, text=True,
+                       timeout=120, env={**os.environ, 'PYTHONUNBUFFERED': '1'})
+    lines = p.stdout.splitlines()
+    assert f'policy {os.SCHED_FIFO}' in lines, (p.stdout, p.stderr)
+    assert f'healthy 0 {os.SCHED_FIFO}' in lines, (p.stdout, p.stderr)
+    if where == 'python':
+        assert p.returncode == 0, (p.stdout, p.stderr)
+        assert f'runaway 1 {os.SCHED_OTHER}' in lines, (p.stdout, p.stderr)
+        assert any('realtime: SCHED_FIFO dropped: a thread ran 0.5 s without blocking' in l for l in lines)
+    else:
+        assert RT_RUNAWAY_HARD_US <= 5_000_000
+        assert p.returncode == -9 and 'survived' not in lines, (p.returncode, p.stdout, p.stderr)

@@ -22,7 +22,7 @@ from contextlib import ExitStack, contextmanager
 from typing import Any, Callable, Mapping
 
 from ..locations import ensure_ament_prefix
-from ..node_params import TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL
+from ..node_params import FIFO_DROPPED_LOG, TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL
 from ..params import ConfigError, ParamSpec
 
 # rclpy imports are deferred to functions so `--help` stays fast and ROS-free.
@@ -52,20 +52,60 @@ def steady_clock():
     return Clock(clock_type=ClockType.STEADY_TIME)
 
 
+# A SCHED_FIFO thread that runs this long without blocking is a runaway: a loop that cannot
+# keep up (real time at a rate the cores cannot carry) or the middleware spinning for room.
+# On two cores three such nodes took 95 % of both (the kernel's RT throttling leaves 5 %):
+# the recorder, the launcher and every other process starved for minutes, and the nodes
+# could not even act on SIGTERM. RLIMIT_RTTIME (as rtkit sets it for audio servers) makes the
+# kernel send SIGXCPU after the soft limit: the node then drops to normal scheduling and says
+# so; should it not get to run its handler (a thread spinning in C holding the GIL), the
+# kernel kills it at the hard limit. A healthy loop blocks at every sample, far below both.
+RT_RUNAWAY_SOFT_US = 500_000
+RT_RUNAWAY_HARD_US = 3_000_000
+FIFO_DROPPED: list[str] = []      # why SCHED_FIFO was given up during this process's life
+
+
 def apply_realtime_priority(node, priority: int) -> bool:
     """Put every thread of this process (rclpy's and the middleware's) under
-    SCHED_FIFO at ``priority``; threads they start later inherit it."""
+    SCHED_FIFO at ``priority``; threads they start later inherit it. A runaway thread
+    (RT_RUNAWAY_SOFT_US without blocking) puts them all back to normal scheduling."""
     if not priority:
         return False
+    import resource
     try:
+        resource.setrlimit(resource.RLIMIT_RTTIME, (RT_RUNAWAY_SOFT_US, RT_RUNAWAY_HARD_US))
+        signal.signal(signal.SIGXCPU, lambda signum, frame: _drop_fifo(node))
         for tid in os.listdir('/proc/self/task'):
             os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
-    except (PermissionError, OSError, AttributeError) as exc:
+    except (PermissionError, OSError, AttributeError, ValueError) as exc:
+        _to_normal_scheduling()
         node.get_logger().warning(f'realtime_priority {priority} not applied ({exc.__class__.__name__}: '
                                   f'needs CAP_SYS_NICE); running with normal scheduling')
         return False
     node.get_logger().info(f'running under SCHED_FIFO priority {priority}')
     return True
+
+
+def _to_normal_scheduling() -> None:
+    for tid in os.listdir('/proc/self/task'):
+        try:
+            os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
+        except OSError:
+            pass   # a thread that ended meanwhile
+
+
+def _drop_fifo(node) -> None:
+    """SIGXCPU: a SCHED_FIFO thread of this node ran RT_RUNAWAY_SOFT_US without blocking."""
+    _to_normal_scheduling()
+    if not FIFO_DROPPED:
+        reason = (f'a thread ran {RT_RUNAWAY_SOFT_US / 1e6:g} s without blocking (the loop cannot '
+                  'keep up with its rate on this machine); the node runs on with normal scheduling '
+                  'so the rest of the machine runs')
+        FIFO_DROPPED.append(reason)
+        try:
+            node.get_logger().error(f'{FIFO_DROPPED_LOG}: {reason}')
+        except Exception:
+            pass   # the node is being destroyed: the reason stays in FIFO_DROPPED
 
 
 class CpuWakeupLatency:
