@@ -4,7 +4,8 @@
    (std_msgs/Float64MultiArray of 2 doubles, reliable) on the wait-set path
    the graph's nodes use (``nodes.common.FastSpinner``, key ``ping_pong``:
    what the ratios are taken to) and, beside it, on rclpy's executor
-   (``ping_pong_executor``); round trips per second, p50/p99 round-trip time;
+   (``ping_pong_executor``); round trips per second, p50/p99 round-trip time,
+   of the fastest of PING_PONG_ROUNDS alternating rounds per path;
 2. lockstep throughput of the full graph with recording (steps/s over the
    stepping loop, start-up excluded), and its ratio to the ping-pong rate;
 3. real-time mode at 1 kHz and 2 kHz: deadline-miss fraction and
@@ -129,6 +130,17 @@ def ping_pong(n: int = 5000, env=None, path: str = 'waitset') -> dict:
             node.destroy_node()
         rclpy.try_shutdown()
         _end(echo, 5)
+
+
+PING_PONG_ROUNDS = 3
+
+
+def fastest(rounds: list[dict]) -> dict:
+    """The round with the most round trips per second, with every round's rate beside it
+    (``rounds_per_s``): the baseline is what the transport can do, not its worst moment."""
+    best = dict(max(rounds, key=lambda r: r['round_trips_per_s']))
+    best['rounds_per_s'] = [r['round_trips_per_s'] for r in rounds]
+    return best
 
 
 def _end(proc, timeout: float) -> None:
@@ -465,8 +477,15 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
             batch[c]['local_cluster_2_run_steps_per_s'] >= 1e6
     if not graph:
         return results
-    results['ping_pong'] = pp = ping_pong(pingpong_n, env, 'waitset')
-    results['ping_pong_executor'] = ping_pong(pingpong_n, env, 'executor')
+    # The baseline is the fastest bare round trip: rounds of both paths alternate, and each
+    # path's fastest round counts (one round right after the batched engine's cluster once
+    # gave the wait set 1,511 round trips/s, p99 3.9 ms, and a lockstep ratio of 1.08).
+    rounds = {'waitset': [], 'executor': []}
+    for _ in range(PING_PONG_ROUNDS):
+        for path in rounds:
+            rounds[path].append(ping_pong(pingpong_n, env, path))
+    results['ping_pong'] = pp = fastest(rounds['waitset'])
+    results['ping_pong_executor'] = fastest(rounds['executor'])
     with tempfile.TemporaryDirectory(prefix='smartbeam_bench_') as work:
         lock = _graph_run('lockstep', 1000.0, lockstep_steps / 1000.0, domain_id, work)
         results['lockstep'] = lock
@@ -576,8 +595,10 @@ def format_results(r: dict) -> str:
                     f"{r['machine']['load_average_1min_at_start']:.1f} at the start")
     for key, what in (('ping_pong', 'wait set, the baseline'), ('ping_pong_executor', "rclpy's executor")):
         p = r[key]
+        others = ', '.join(f'{v:.0f}' for v in p.get('rounds_per_s', []))
         lines.append(f"ping-pong, 2 processes ({what}): {p['round_trips_per_s']:.0f} round trips/s, "
-                     f"rtt p50 {p['rtt_us_p50']:.0f} us, p99 {p['rtt_us_p99']:.0f} us")
+                     f"rtt p50 {p['rtt_us_p50']:.0f} us, p99 {p['rtt_us_p99']:.0f} us"
+                     + (f" (fastest of rounds at {others})" if others else ''))
     lines.append(
         f"lockstep graph with recording: {lock.get('steps_per_s') or nan:.0f} steps/s "
         f"({lock.get('steps')} steps), ratio to ping-pong {lock.get('ratio_to_ping_pong') or nan:.2f}"

@@ -98,3 +98,16 @@ def test_the_command_exits_1_and_says_why_when_a_run_did_not_complete(monkeypatc
     text = capsys.readouterr().out
     assert 'target realtime 2 kHz deadline misses <= 2 %: MISSED' in text
     assert 'NOT COMPLETE' in text   # the row itself still says so
+
+
+def test_the_baseline_is_the_fastest_ping_pong_round_with_every_round_beside_it():
+    rounds = [{'path': 'waitset', 'round_trips_per_s': 1511.0, 'rtt_us_p50': 439.0, 'rtt_us_p99': 3939.0},
+              {'path': 'waitset', 'round_trips_per_s': 2556.0, 'rtt_us_p50': 312.0, 'rtt_us_p99': 888.0},
+              {'path': 'waitset', 'round_trips_per_s': 2400.0, 'rtt_us_p50': 330.0, 'rtt_us_p99': 950.0}]
+    best = bench.fastest(rounds)
+    # the rate and the latencies all of the fastest round, not mixed across rounds
+    assert (best['round_trips_per_s'], best['rtt_us_p50'], best['rtt_us_p99']) == (2556.0, 312.0, 888.0)
+    assert best['rounds_per_s'] == [1511.0, 2556.0, 2400.0]
+    assert rounds[1].get('rounds_per_s') is None   # the rounds themselves untouched
+    text = bench.format_results(dict(results(), ping_pong=best))
+    assert 'fastest of rounds at 1511, 2556, 2400' in text
