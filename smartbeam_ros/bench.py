@@ -288,7 +288,7 @@ def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str,
             _end(flooder, 10)
     stats = result.plant_stats or {}
     row = {'mode': mode, 'rate_hz': rate, 'duration_s': duration, 'ok': result.ok,
-           'errors': result.errors, 'steps': stats.get('steps'),
+           'errors': result.errors, 'warnings': result.warnings, 'steps': stats.get('steps'),
            'loop_wall_s': stats.get('loop_wall_s')}
     if client is not None:
         row['live_client'] = client.close()
