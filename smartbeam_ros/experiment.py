@@ -364,6 +364,10 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
         extra.setdefault(node, {}).update(values)
     if live is not None:
         extra[LIVE_NODE] = live_parameters(cfg, live)
+        # its readers may match the writers seconds after the recorder's (a run under load
+        # showed the client 3 modal-state frames of a 6 s run): sample 0 waits for them too
+        for node in (PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE):
+            extra[node]['wait_for_live'] = True
     cfg.write_node_params(params_file, extra)
     log_dir = keep_logs or work
     if keep_logs:

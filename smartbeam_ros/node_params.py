@@ -39,6 +39,13 @@ FIFO_DROPPED_LOG = 'realtime: SCHED_FIFO dropped'
 # sample of a run, for its readers to match (less than the plant's default step_timeout, so a
 # reader that never matches shows as missing samples in the bag, not as a silent peer).
 MATCH_WAIT_S = 3.0
+# A live view (live_node) reads the per-sample streams too; its readers can match a run's
+# writers seconds after the recorder's on a loaded machine (a client saw 3 frames of a 6 s run).
+PEER_WAIT_FOR_LIVE = ParamSpec(
+    'wait_for_live', False, 'bool',
+    "A live view (live_node) reads this node's per-sample streams: before the run's first "
+    'sample, also wait for its subscribers, at most 3 s (it only watches: one not matched by '
+    'then is logged and the run goes on)')
 
 MODES = ('lockstep', 'realtime')
 ALL_TOPICS = '*'
@@ -85,6 +92,7 @@ PLANT_LOOP_PARAMS = spec_table([
               low=0.0, low_open=True),
     ParamSpec('wait_for_recorder', False, 'bool',
               'Start only after recorder_node reports that every recorded topic is connected'),
+    PEER_WAIT_FOR_LIVE,
     ParamSpec('start_settle', 0.5, 'double',
               'After the graph is connected, wait this long before sample 0 so that the other '
               "nodes' publishers also finish matching the recorder (DDS matches each side "
@@ -123,7 +131,7 @@ PLANT_LOOP_PARAMS = spec_table([
 PLANT_ADJUSTABLE = frozenset({'step_timeout', 'watchdog_timeout', 'progress_interval', 'release',
                               'hold_timeout'})
 # A run's own settings: a graph that stays up takes each run's values between runs.
-PLANT_BETWEEN_RUNS = frozenset({'duration', 'run_id', 'hold_before', 'wait_for_recorder',
+PLANT_BETWEEN_RUNS = frozenset({'duration', 'run_id', 'hold_before', 'wait_for_recorder', 'wait_for_live',
                                 'start_timeout', 'start_settle', 'ack_timeout', 'max_command_age',
                                 'cpu_dma_latency'})
 RECORDER_BETWEEN_RUNS = frozenset({'output', 'run_config', 'chunk_size', 'chunk_duration'})
@@ -152,6 +160,7 @@ PEER_WAIT_FOR_RECORDER = ParamSpec(
 CONTROLLER_LOOP_PARAMS = spec_table([
     PEER_PLANT,
     PEER_WAIT_FOR_RECORDER,
+    PEER_WAIT_FOR_LIVE,
     ParamSpec('queued_samples', 'newest', 'string',
               'When several sensor samples are queued: newest computes from the newest and skips the '
               'older ones (real time: never act on stale data); all answers each one in order '
@@ -167,6 +176,7 @@ CONTROLLER_LOOP_PARAMS = spec_table([
 # The disturbance node's own loop (the force itself is disturbance.DISTURBANCE_PARAMS).
 DISTURBANCE_LOOP_PARAMS = spec_table([
     PEER_WAIT_FOR_RECORDER,
+    PEER_WAIT_FOR_LIVE,
     ParamSpec('trigger', 'clock', 'string',
               'clock: one value per /clock tick (lockstep); timer: own wall-clock timer (real time)',
               choices=('clock', 'timer')),

@@ -421,6 +421,9 @@ def test_smartbeam_run_live_serves_the_running_graph(tmp_path, ros_domain):
             if topic == topics.MODAL_STATE:
                 assert list(msg.data[:2]) == pytest.approx(list(run.q[k]), rel=0, abs=0)
         assert ks == sorted(set(ks))
+        # from the run's start: the plant's first sample waited for the live view's readers
+        # (without that, under load, its readers matched seconds late: 3 frames of a 6 s run)
+        assert ks[0] < len(run.q) // 4, (topic, ks[:3], len(run.q))
         assert max_in_window([lt for lt, _ in got]) <= 21
     defl = frames[topics.LIVE_DEFLECTION]
     assert len(defl) >= 5

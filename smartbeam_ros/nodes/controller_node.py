@@ -87,6 +87,7 @@ class ControllerNode:
         self.pending = None            # the newest sample of the current batch
         self.last = None               # (k, run) of the last sample answered
         self.wait_for_recorder = p['wait_for_recorder']
+        self.live_readers = 1 if p['wait_for_live'] else 0
         self._matched_run = None       # the run whose readers were waited for
         self.skipped = 0
         self.steps = 0
@@ -182,9 +183,12 @@ class ControllerNode:
                 self.sensor.drops.drop(f'control step failed ({exc}); sent zero actuation', 'failed')
                 v_a = np.zeros(self.Na)
         if self.wait_for_recorder and run != self._matched_run:
-            # the plant and the recorder read the command, the recorder the diagnostics
+            # the plant and the recorder read the command, the recorder the diagnostics (and
+            # a live view both)
             self._matched_run = run
-            wait_for_readers(self.node, [(self.act_pub, 2), (self.diag_pub, 1)], MATCH_WAIT_S)
+            live = self.live_readers
+            wait_for_readers(self.node, [(self.act_pub, 2 + live), (self.diag_pub, 1 + live)],
+                             MATCH_WAIT_S)
         self.act_pub.publish(v_a, k, run)
         self.diag_pub.publish(self.controller.last_diagnostics_array.ravel(), k, run)
         self.last = (k, run)

@@ -96,8 +96,10 @@ class DisturbanceNode:
             if self.run is not None and status.get('run') == self.run.get('run'):
                 return   # the same run resumed after a hold: nothing starts again
             if self.p['wait_for_recorder']:
-                # before any value of the run: the plant and the recorder read the force
-                wait_for_readers(self.node, [(self.pub, 2)], MATCH_WAIT_S)
+                # before any value of the run: the plant and the recorder read the force (and
+                # a live view)
+                live = 1 if self.p['wait_for_live'] else 0
+                wait_for_readers(self.node, [(self.pub, 2 + live)], MATCH_WAIT_S)
             self.run = status
             self._k_next = 0
             # A plant that does not list its holds has none this node could stop short of.

@@ -44,7 +44,7 @@ import time
 import numpy as np
 
 from .. import topics
-from ..node_params import PLANT_NODE, node_table
+from ..node_params import MATCH_WAIT_S, PLANT_NODE, node_table
 from ..params import ConfigError
 from ..qos import data_qos, latched_qos, realtime_depth
 from ..simulation import DiscretePlant, sample_time_ns
@@ -490,6 +490,24 @@ class PlantNode:
             missing.append('recorder_node to report ready')
         return missing
 
+    def _wait_for_live(self, executor) -> None:
+        """Until the live view's readers of the sensor and modal-state streams have matched,
+        at most MATCH_WAIT_S: it only watches, so it can delay a run by that and no more."""
+        rec = 1 if self.p['wait_for_recorder'] else 0
+        wanted = [(self.sensor_pub, 2 + rec), (self.state_pub, 1 + rec)]
+        deadline = time.monotonic() + MATCH_WAIT_S
+        while running(self.node) and not self.done:
+            short = [(pub, n) for pub, n in wanted if pub.publisher.get_subscription_count() < n]
+            if not short:
+                return
+            if time.monotonic() > deadline:
+                self.node.get_logger().warning(
+                    'live view: ' + '; '.join(f'{pub.publisher.get_subscription_count()} of {n} '
+                                              f'subscribers on {pub.topic}' for pub, n in short)
+                    + f' after {MATCH_WAIT_S:g} s; the run starts without waiting longer')
+                return
+            executor.spin_once(0.02)
+
     def spin(self):
         with FastSpinner(self.node, [self.act_sub, self.dist_sub]) as executor:
             self.node.trigger_configure()
@@ -526,6 +544,8 @@ class PlantNode:
                 self._linger(executor)
                 return
             executor.spin_once(0.05)
+        if self.p['wait_for_live']:
+            self._wait_for_live(executor)
         # DDS matches each pair of endpoints once: on a graph that stays up only its first run waits.
         settle_end = time.monotonic() + (self.p['start_settle'] if self.runs == 0 else 0.0)
         while running(self.node) and time.monotonic() < settle_end and not self.done:
