@@ -1096,18 +1096,24 @@ def _check_ticks(s: Session, mode: str):
         return False, (f'{len(early)} samples published more than {EARLY_MS:g} ms before t0_wall_ns + '
                        f'k/rate (earliest {min(early):.1f} ms)')
     # The rate over the whole run: a late plant catching up publishes short intervals (which is
-    # right: each sample is for its own t_k), so single intervals say nothing about the rate.
+    # right: each sample is for its own t_k), so single intervals say little about the rate...
     (k_first, t_first), (k_last, t_last) = sens[0], sens[-1]
     if k_last <= k_first:
         return False, 'every received sample has the same k'
     mean = (t_last - t_first) / (k_last - k_first) / 1e6
+    # ... but a plant that restarts its grid after an overrun (as the contract allows) lengthens
+    # the mean by every stall (a CI run: 1.111 ms at 1 kHz): the median interval of consecutive
+    # samples is on the rate then. A plant off the rate is off in both.
+    steps = sorted((b[1] - a[1]) / 1e6 for a, b in zip(sens, sens[1:]) if b[0] == a[0] + 1)
+    median = steps[len(steps) // 2] if steps else mean
     period = 1e3 / rate
-    if abs(mean - period) > 0.1 * period:
-        return False, (f'mean sample interval {mean:.3f} ms over samples {k_first}..{k_last}, the '
-                       f'rate says {period:.3f} ms')
+    if abs(mean - period) > 0.1 * period and abs(median - period) > 0.1 * period:
+        return False, (f'mean sample interval {mean:.3f} ms over samples {k_first}..{k_last} '
+                       f'(median {median:.3f} ms), the rate says {period:.3f} ms')
     p50, p90 = lateness[len(lateness) // 2], lateness[int(len(lateness) * 0.9)]
-    return True, (f'{len(sens)} samples, none early, mean interval {mean:.3f} ms; published '
-                  f'p50 {p50:.2f} ms, p90 {p90:.2f} ms after t0_wall_ns + k/rate')
+    return True, (f'{len(sens)} samples, none early, mean interval {mean:.3f} ms (median '
+                  f'{median:.3f} ms); published p50 {p50:.2f} ms, p90 {p90:.2f} ms after '
+                  f't0_wall_ns + k/rate')
 
 
 def _applied_by_k(s: Session) -> dict[int, tuple]:

@@ -176,7 +176,15 @@ def test_the_tick_check_accepts_a_late_plant_catching_up_and_refuses_one_off_the
     assert ok, reason
     # 20 % slow: 1.2 ms per sample.
     ok, reason = _check_ticks(_ticks_session([1.2 * k for k in range(300)]), 'realtime')
-    assert not ok and 'mean sample interval 1.200 ms' in reason
+    assert not ok and 'mean sample interval 1.200 ms' in reason and 'median 1.200 ms' in reason
+    # On the rate, but two stalls of 111 ms each restarted the grid (the contract allows it:
+    # no burst): the mean over 2000 samples is 1.111 ms, the median interval 1.000 ms.
+    stalled = [k + (111.0 if k >= 700 else 0.0) + (111.0 if k >= 1400 else 0.0) for k in range(2000)]
+    ok, reason = _check_ticks(_ticks_session(stalled), 'realtime')
+    assert ok and 'mean interval 1.111 ms (median 1.000 ms)' in reason, reason
+    # 20 % slow with the same stalls: still refused.
+    ok, reason = _check_ticks(_ticks_session([1.2 * t for t in stalled]), 'realtime')
+    assert not ok and 'median 1.200 ms' in reason
     # Early: sample 50 published 5 ms before its time.
     early = [float(k) - (5.0 if k == 50 else 0.0) for k in range(300)]
     ok, reason = _check_ticks(_ticks_session(early), 'realtime')
