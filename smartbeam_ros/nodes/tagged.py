@@ -26,7 +26,8 @@ _PEER_POLL_S = 1.0      # and this often anyway (a restarted peer appears)
 
 
 class Held(Exception):
-    """A message kept until discovery says whose publisher sent it (TaggedInput.released)."""
+    """A message kept until discovery says whose publisher sent it, or until the held ones
+    of its publisher before it are taken (TaggedInput.released gives them in order)."""
 
 
 # How long a keep-all (lockstep) publish waits for a reader to make room before the sample is
@@ -178,6 +179,11 @@ class TaggedInput:
                     name = self.peers.refuse(gid)
                     raise Refused(f'from foreign publisher {name}; only {self.peers.expected} drives '
                                   f'{self.topic}', 'foreign')
+            if gid in self.held:
+                # Discovery has just named this publisher while its earlier messages wait in
+                # the hold: this one queues behind them, so released() gives them in order.
+                self._hold(gid, raw, info)
+                raise Held()
             self.peers.heard(gid, time.monotonic())
         # Every message of the publisher counts, also those refused below: they were delivered.
         lost = self.sequences.check(gid, info.get('publication_sequence_number'))
