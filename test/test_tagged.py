@@ -49,7 +49,8 @@ class _Discovery:
 
 def _message(k, gid, seq, run='r1'):
     msg = make_array([float(k), -float(k)], [('sensor', 2, 2), (topics.sample_label(k, run), 1, 1)])
-    return serialize_message(msg), {'publisher_gid': {'data': gid}, 'publication_sequence_number': seq}
+    return serialize_message(msg), {'publisher_gid': {'data': gid}, 'publication_sequence_number': seq,
+                                    'source_timestamp': seq * 1000}
 
 
 def _answered(messages, batches, named_after, also_foreign=False):
@@ -102,3 +103,34 @@ def test_a_foreign_publisher_named_late_is_refused_and_the_peer_kept_in_order():
     out, inp = _answered(messages, [7, 13], 5, also_foreign=True)
     assert out == list(range(10))
     assert inp.summary()['refused'] == {'foreign': 10}
+
+
+def test_the_recorder_writes_a_publisher_named_late_in_publication_order():
+    """The recorder's hold (its own, beside TaggedInput's): a message accepted while earlier
+    ones of its publisher are still held is written after them, not before."""
+    import types
+    from smartbeam_ros.nodes.recorder_node import RecorderNode
+    from smartbeam_ros.nodes.tagged import Drops
+    from smartbeam_ros.steps import PeerFilter
+
+    graph = _Discovery()
+    written = []
+    rec = types.SimpleNamespace(
+        node=graph, failed_write=None, active=True, closed=False, held={}, _next_refresh=0.0,
+        peers={topics.SENSOR: PeerFilter(topics.SENSOR, 'replay_node')},
+        tags={topics.SENSOR: []}, counts={topics.SENSOR: 0}, _stamp_rate=None,
+        _use_sim_time=False, _BagError=RuntimeError, drops=Drops(graph, 'the recorded topics'),
+        writer=types.SimpleNamespace(write=lambda name, data, log_ns, pub_ns: written.append(data)))
+    for method in ('_callback', '_refresh', '_release_held', '_receive_ns', '_now_ns'):
+        setattr(rec, method, types.MethodType(getattr(RecorderNode, method), rec))
+    rec.callbacks = {topics.SENSOR: rec._callback(topics.SENSOR)}
+    messages = [_message(k, PEER_GID, k + 1) for k in range(10)]
+    for i, (raw, info) in enumerate(messages):
+        if i == 4:
+            graph.named = [_Endpoint('replay_node', PEER_GID)]
+            rec._next_refresh = 0.0   # the refresh in the next callback names the replay
+        rec.callbacks[topics.SENSOR](raw, info)
+        if i in (5, 9):
+            rec._release_held()
+    assert written == [raw for raw, _ in messages]
+    assert rec.tags[topics.SENSOR] == list(range(10))

@@ -220,6 +220,10 @@ class RecorderNode:
                         else:
                             self.drops.drop(f'{name} from {peers.refuse(gid)}', 'foreign')
                         return
+                if (name, gid) in self.held:
+                    # Named just now: behind its held messages, so the bag keeps their order.
+                    self.held[(name, gid)].append((data, info, self._receive_ns(data)))
+                    return
             tags = self.tags.get(name)
             k = None
             if tags is not None:
