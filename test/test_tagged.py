@@ -134,3 +134,31 @@ def test_the_recorder_writes_a_publisher_named_late_in_publication_order():
             rec._release_held()
     assert written == [raw for raw, _ in messages]
     assert rec.tags[topics.SENSOR] == list(range(10))
+
+
+class _Writer:
+    """A publisher whose readers match after ``after`` looks."""
+
+    def __init__(self, topic, after):
+        self.topic, self.after, self.looks = topic, after, 0
+        self.publisher = self
+
+    def get_subscription_count(self):
+        self.looks += 1
+        return 2 if self.looks > self.after else 1
+
+
+def test_wait_for_readers_waits_with_the_given_wait_and_says_which_reader_is_missing():
+    from smartbeam_ros.nodes.tagged import wait_for_readers
+    graph = _Discovery()
+    spins = []
+    a, b = _Writer('/a', 3), _Writer('/b', 5)
+    assert wait_for_readers(graph, [(a, 2), (b, 2)], 5.0, wait=spins.append)
+    assert spins and all(s > 0 for s in spins) and not graph.logger.lines
+    never = _Writer('/never', 10 ** 9)
+    assert not wait_for_readers(graph, [(a, 2), (never, 2)], 0.05, wait=spins.append)
+    assert graph.logger.lines == ['/never: 1 of 2 readers matched after 0.05 s; publishing anyway']
+    # A node asked to stop (or a plant whose run ended) does not wait out the timeout.
+    looks = never.looks
+    assert not wait_for_readers(graph, [(never, 2)], 1e6, waiting=lambda: False, then='x')
+    assert never.looks - looks == 2 and graph.logger.lines[-1].endswith('after 1e+06 s; x')

@@ -52,7 +52,7 @@ from ..steps import LockstepInput, RealtimeLoopStats, Refused, StepError
 from .common import STOP_REASON, CpuWakeupLatency, FastSpinner, apply_realtime_priority, run_node, running
 from .estop import EmergencyStop
 from .parameters import install_validator, make_node
-from .tagged import Held, TaggedInput, TaggedPublisher, publish_reliably
+from .tagged import Held, TaggedInput, TaggedPublisher, publish_reliably, wait_for_readers
 
 SUMMARY = ('Galerkin modal beam with piezo patches: publishes sensor voltages and the modal '
            'state, applies actuator voltages and the disturbance (lockstep or real time).')
@@ -494,19 +494,11 @@ class PlantNode:
         """Until the live view's readers of the sensor and modal-state streams have matched,
         at most MATCH_WAIT_S: it only watches, so it can delay a run by that and no more."""
         rec = 1 if self.p['wait_for_recorder'] else 0
-        wanted = [(self.sensor_pub, 2 + rec), (self.state_pub, 1 + rec)]
-        deadline = time.monotonic() + MATCH_WAIT_S
-        while running(self.node) and not self.done:
-            short = [(pub, n) for pub, n in wanted if pub.publisher.get_subscription_count() < n]
-            if not short:
-                return
-            if time.monotonic() > deadline:
-                self.node.get_logger().warning(
-                    'live view: ' + '; '.join(f'{pub.publisher.get_subscription_count()} of {n} '
-                                              f'subscribers on {pub.topic}' for pub, n in short)
-                    + f' after {MATCH_WAIT_S:g} s; the run starts without waiting longer')
-                return
-            executor.spin_once(0.02)
+        wait_for_readers(self.node, [(self.sensor_pub, 2 + rec), (self.state_pub, 1 + rec)],
+                         MATCH_WAIT_S, wait=executor.spin_once,
+                         waiting=lambda: running(self.node) and not self.done,
+                         log=self.node.get_logger().warning,
+                         then='the live view misses the run until they match')
 
     def spin(self):
         with FastSpinner(self.node, [self.act_sub, self.dist_sub]) as executor:

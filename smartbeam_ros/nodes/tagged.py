@@ -56,16 +56,28 @@ def publish_reliably(pub, msg, keep_all: bool) -> str | None:
         time.sleep(0.001)   # never a busy loop, should a refusal not block
 
 
-def wait_for_readers(node, wanted, timeout: float) -> None:
+def wait_for_readers(node, wanted, timeout: float, *, wait=time.sleep, waiting=None,
+                     log=None, then: str = 'publishing anyway') -> bool:
     """Before a node's first sample of a run: until each (TaggedPublisher, readers) in
-    ``wanted`` has matched that many subscriptions, at most ``timeout`` in all. A reader not
-    matched in time is logged here; what it misses, the recorder reports as missing samples."""
+    ``wanted`` has matched that many subscriptions (only a matched reader is sent what is
+    published: volatile durability), at most ``timeout`` in all, and only while ``waiting()``
+    holds (default: the node was not asked to stop). ``wait(seconds)`` passes the time between
+    looks: a sleep, or the spin of a node that must keep serving meanwhile. A reader not matched
+    in time is logged (``log``, default the node's error log) with what happens ``then``; what
+    it misses, the recorder reports as missing samples. True when all matched."""
     deadline = time.monotonic() + timeout
-    for pub, readers in wanted:
-        if not pub.wait_matched(readers, max(deadline - time.monotonic(), 0.0)):
-            node.get_logger().error(
-                f'{pub.topic}: {pub.publisher.get_subscription_count()} of {readers} readers matched '
-                f'after {timeout:g} s; publishing anyway')
+    waiting = waiting or (lambda: not STOP.is_set())
+    while True:
+        short = [(pub, n) for pub, n in wanted if pub.publisher.get_subscription_count() < n]
+        if not short:
+            return True
+        if time.monotonic() > deadline or not waiting():
+            break
+        wait(0.005)
+    (log or node.get_logger().error)(
+        '; '.join(f'{pub.topic}: {pub.publisher.get_subscription_count()} of {n} readers matched'
+                  for pub, n in short) + f' after {timeout:g} s; {then}')
+    return False
 
 
 class TaggedPublisher:
@@ -81,16 +93,6 @@ class TaggedPublisher:
         self.keep_all = qos.history == HistoryPolicy.KEEP_ALL   # lockstep: wait, never drop
         self.topic = topic
         self.failures = Drops(node, topic, what='could not publish on')
-
-    def wait_matched(self, readers: int, timeout: float) -> bool:
-        """Until this writer has matched at least ``readers`` subscriptions (False after
-        ``timeout``): only a matched reader is sent what is published (volatile durability)."""
-        deadline = time.monotonic() + timeout
-        while self._pub.get_subscription_count() < readers:
-            if time.monotonic() > deadline:
-                return False
-            time.sleep(0.005)
-        return True
 
     def publish(self, values, k: int, run: str) -> None:
         self._msg.data = [float(v) for v in values]
