@@ -77,6 +77,8 @@ class Run:
     events: list = field(default_factory=list, repr=False)
     segments: list = field(default_factory=list, repr=False)   # metrics between switches
     v_s: np.ndarray | None = field(default=None, repr=False)   # sensor voltages on the run's time base
+    # The controller's diagnostics rows (topics.DIAGNOSTIC_ROWS) as recorded, in the bag's order.
+    diagnostics: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def samples(self) -> int:
@@ -327,7 +329,8 @@ def run_from_recording(path: str, cfg: dict, tagged: dict, dims: list, status: d
     run = Run(bag=path, controller=str(controller or 'unknown'), disturbance=str(disturbance or 'unknown'),
               metrics=metrics, truncated=truncated, mode=mode, sample_rate=rate,
               time_base=time_base, t=t, q=q, v_a=v_a, config=cfg, complete=complete, problems=why,
-              status=status, v_command=v_command, damaged=damaged, events=events, v_s=v_s)
+              status=status, v_command=v_command, damaged=damaged, events=events, v_s=v_s,
+              diagnostics=tagged[topics.DIAGNOSTICS].data if topics.DIAGNOSTICS in tagged else None)
     # per segment: the modal metrics need the modal state (a replay's recording has none)
     if events and q is not None and time_base.startswith('sample index'):
         run.segments = segment_metrics(run, dist, vlim, v_command, settling_window_of(cfg))
@@ -504,8 +507,9 @@ def labels_by_disturbance(runs: Sequence[Run]) -> dict[int, str]:
 
 
 def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
-                  final_dir: str | None = None, points=None) -> None:
-    """metrics.md, metrics.json and PNG figures into ``out_dir`` (created).
+                  final_dir: str | None = None, points=None, workers: int = 1) -> None:
+    """metrics.md, metrics.json and PNG figures into ``out_dir`` (created), the figures drawn
+    by ``workers`` processes (figures.Drawings).
 
     ``final_dir``: where ``out_dir`` will be once its output is put in place
     (outputs.OutputDir builds a replacement under a staging directory); the
@@ -538,7 +542,7 @@ def write_outputs(result: Analysis, out_dir: str, frf_x: float | None = None,
         warn(f'{final}: the bags hold different plants; model figures use the plant of '
              f'{with_plant[0].bag}')
     result.outputs += [shown(p) for p in write_analysis_figures(
-        runs, labels_by_disturbance(runs), out_dir, frf_x, points, warn, fatal)]
+        runs, labels_by_disturbance(runs), out_dir, frf_x, points, warn, fatal, workers)]
 
     md_path = os.path.join(out_dir, 'metrics.md')
     with open(md_path, 'w', encoding='utf-8') as f:

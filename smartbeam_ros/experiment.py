@@ -69,6 +69,9 @@ class ExperimentResult:
     segments: list[dict] = field(default_factory=list)    # metrics between switches
     events_set: list[dict] = field(default_factory=list)  # graph: what the session set, when
     timing: dict = field(default_factory=dict)            # s per phase of a run on a graph that stays up
+    # recordings.Analysis of the bag alone, as analysed for this result: a study's joint
+    # analysis takes it instead of reading the bag again.
+    analysis: object | None = field(default=None, repr=False)
 
     @property
     def controller(self) -> str:
@@ -577,6 +580,7 @@ def analyse(result: ExperimentResult, out: str) -> None:
         result.errors.append(f'analysis of {out} failed: {exc}')
         result.ok = False
         return
+    result.analysis = analysis
     for problem in analysis.problems:
         if problem.fatal:
             result.errors.append(problem.message)

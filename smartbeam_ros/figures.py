@@ -97,13 +97,71 @@ def _points_for(models: Models, runs, points, warn: Warn, fatal: Warn):
         return first, None
 
 
+def worker_count() -> int:
+    """Processes for drawing figures: the cores this process may use, at most 4 (each worker
+    imports matplotlib, about 0.5 s)."""
+    return max(1, min(4, len(os.sched_getaffinity(0))))
+
+
+class Drawings:
+    """Figures to draw, each a ``plots`` function that writes one PNG and returns its path:
+    drawn in this process, in order, or side by side in ``workers`` processes (a figure's
+    layout and PNG take 0.2-1 s of one core; the study draws 13). Worker processes come from
+    multiprocessing's forkserver, which imports the caller's ``__main__`` again: only a main
+    module that is safe to import (the ``smartbeam`` command, ``if __name__ == '__main__'``)
+    may ask for more than one."""
+
+    def __init__(self, workers: int = 1):
+        self.workers = max(1, int(workers))
+        self.jobs: list[tuple[Callable, tuple, dict]] = []
+        self._pool = None
+        self._futures: list = []
+
+    def add(self, draw: Callable, *args, **kwargs) -> None:
+        self.jobs.append((draw, args, kwargs))
+
+    def start(self) -> None:
+        """Hand the figures added so far to the workers (with one worker: nothing yet)."""
+        if self.workers > 1 and len(self.jobs) > 1:
+            import multiprocessing
+            from concurrent.futures import ProcessPoolExecutor
+            self._pool = ProcessPoolExecutor(min(self.workers, len(self.jobs)),
+                                             mp_context=multiprocessing.get_context('forkserver'))
+            self._futures = [self._pool.submit(draw, *args, **kwargs)
+                             for draw, args, kwargs in self.jobs]
+
+    def paths(self) -> list[str]:
+        """Every figure's path, in the order added, once drawn; a figure that failed raises
+        its exception here, as it would have drawn in this process."""
+        if self._pool is None:
+            return [draw(*args, **kwargs) for draw, args, kwargs in self.jobs]
+        try:
+            return [f.result() for f in self._futures]
+        finally:
+            self.close()
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+            self._pool = None
+
+
 def write_analysis_figures(runs, labels: dict, out_dir: str, frf_x: float | None,
-                           points: Sequence[float] | None, warn: Warn, fatal: Warn) -> list[str]:
+                           points: Sequence[float] | None, warn: Warn, fatal: Warn,
+                           workers: int = 1) -> list[str]:
     """Every figure of an analysis into ``out_dir``; returns the paths written. ``labels``:
-    {id(run): legend label}; ``warn``/``fatal``: where one-line problems go."""
+    {id(run): legend label}; ``warn``/``fatal``: where one-line problems go; ``workers``:
+    processes drawing them (Drawings)."""
+    drawings = Drawings(workers)
+    try:
+        return _analysis_figures(drawings, runs, labels, out_dir, frf_x, points, warn, fatal)
+    finally:
+        drawings.close()
+
+
+def _analysis_figures(drawings, runs, labels, out_dir, frf_x, points, warn, fatal) -> list[str]:
     from .analysis import _q_unit
     models = Models()
-    out: list[str] = []
     model, pts = _points_for(models, runs, points, warn, fatal)
     groups: dict[str, list] = {}
     for r in runs:
@@ -124,38 +182,41 @@ def write_analysis_figures(runs, labels: dict, out_dir: str, frf_x: float | None
             series.append(run_series(r, labels[id(r)], m, pts))
         with_q = [s for s in series if s['q'] is not None]
         if with_q:
-            out.append(plots.modal_displacement_figure(
-                with_q, os.path.join(out_dir, f'modal_displacement_{name}.png'), dist, unit))
-        out.append(plots.actuator_voltage_figure(
-            series, os.path.join(out_dir, f'actuator_voltage_{name}.png'), dist))
+            drawings.add(plots.modal_displacement_figure, with_q,
+                         os.path.join(out_dir, f'modal_displacement_{name}.png'), dist, unit)
+        drawings.add(plots.actuator_voltage_figure, series,
+                     os.path.join(out_dir, f'actuator_voltage_{name}.png'), dist)
         if any(s['v_s'] is not None for s in series):
-            out.append(plots.sensor_voltage_figure(
-                [s for s in series if s['v_s'] is not None],
-                os.path.join(out_dir, f'sensor_voltage_{name}.png'), dist))
+            drawings.add(plots.sensor_voltage_figure, [s for s in series if s['v_s'] is not None],
+                         os.path.join(out_dir, f'sensor_voltage_{name}.png'), dist)
         with_w = [s for s in with_q if s['w'] is not None]
         if with_w:
-            out.append(plots.deflection_figure(with_w, pts, model.length,
-                                               os.path.join(out_dir, f'deflection_{name}.png'),
-                                               dist, unit))
+            drawings.add(plots.deflection_figure, with_w, pts, model.length,
+                         os.path.join(out_dir, f'deflection_{name}.png'), dist, unit)
         rates = {id(s): r.sample_rate for s, r in zip(series, members)}
-        out.append(plots.psd_figure([_psd_series(s, rates[id(s)]) for s in series], pts or [],
-                                    os.path.join(out_dir, f'psd_{name}.png'), dist))
+        drawings.add(plots.psd_figure, [_psd_series(s, rates[id(s)]) for s in series], pts or [],
+                     os.path.join(out_dir, f'psd_{name}.png'), dist)
     for err in models.errors.values():
         warn(err + '; figures of its model not drawn')
     if model is None:
-        return out
+        drawings.start()
+        return drawings.paths()
     x = 0.3 * model.length if frf_x is None else float(frf_x)
     if not 0.0 <= x <= model.length:
         fatal(f'frequency-response position x = {x:g} m is invalid; allowed: 0 .. {model.length:g} m')
-        return out
-    out.append(plots.frequency_response_figure(model, x, os.path.join(out_dir, 'frequency_response.png')))
-    path = closed_loop_figure(model, x, runs, models, os.path.join(out_dir, 'closed_loop_response.png'),
-                              warn)
-    if path:
-        out.append(path)
-    out.append(plots.mode_shapes_figure(model, os.path.join(out_dir, 'mode_shapes.png'),
-                                        points=pts or ()))
-    return out
+        drawings.start()
+        return drawings.paths()
+    drawings.add(plots.frequency_response_figure, model, x,
+                 os.path.join(out_dir, 'frequency_response.png'))
+    drawings.add(plots.mode_shapes_figure, model, os.path.join(out_dir, 'mode_shapes.png'),
+                 points=pts or ())
+    drawings.start()
+    # Drawn here while the workers draw the rest: it warns, and its loops come from this
+    # process's models.
+    closed = closed_loop_figure(model, x, runs, models, os.path.join(out_dir, 'closed_loop_response.png'),
+                                warn)
+    paths = drawings.paths()
+    return paths[:-1] + ([closed] if closed else []) + paths[-1:]
 
 
 def _gains_text(loop) -> str:

@@ -22,6 +22,7 @@ analysis of the other bags always goes on.
 """
 from __future__ import annotations
 
+import os
 from typing import Iterable
 
 import numpy as np
@@ -228,7 +229,6 @@ def parameter_changes(reader) -> list[dict]:
 
 def is_bag(path: str) -> bool:
     """A bag directory (metadata.yaml or an .mcap file in it) or an .mcap file."""
-    import os
     if os.path.isfile(path):
         return True
     try:
@@ -243,7 +243,6 @@ def find_bags(paths: Iterable[str]) -> tuple[list[str], list[Problem]]:
     not one (a study's output, any folder of runs), in name order, without descending into
     bags or hidden directories (a replacement being staged). A directory that holds no bag
     is a fatal problem; a path that does not exist stays, for the reader to name."""
-    import os
     found, problems = [], []
     for path in paths:
         path = str(path)
@@ -268,19 +267,29 @@ def find_bags(paths: Iterable[str]) -> tuple[list[str], list[Problem]]:
 
 def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
                  frf_x: float | None = None, final_dir: str | None = None,
-                 points=None) -> Analysis:
+                 points=None, loaded: dict | None = None, workers: int = 1) -> Analysis:
     """Analyse every bag (a directory that is not a bag: every bag below it, ``find_bags``);
     with ``out_dir`` write metrics.md, metrics.json and the figures.
 
     ``frf_x`` is the position (m) of the frequency responses, default 0.3 L; ``points`` the
     positions (m) of the deflection plots and spectra, default the patch centres and mid-span.
     ``final_dir``: where ``out_dir`` will be put (analysis.write_outputs).
+    ``loaded``: {bag path: the Analysis of that bag alone}, made before (a study's runs):
+    its run and problems are taken instead of reading the bag again. ``workers``: processes
+    drawing the figures (figures.Drawings: more than one only from a main module that is safe
+    to import, as the smartbeam command's).
     Never raises for bad bags: they become Problems (see Analysis.fatal).
     """
     result = Analysis()
     paths, result.problems = find_bags(paths)
+    known = {os.path.abspath(p): a for p, a in (loaded or {}).items()}
     for path in paths:
         path = str(path)
+        before = known.get(os.path.abspath(path))
+        if before is not None:
+            result.runs += before.runs
+            result.problems += before.problems
+            continue
         try:
             result.runs.append(load_run(path, result.problems))
         except (BagError, Unusable) as exc:
@@ -291,7 +300,7 @@ def analyze_bags(paths: Iterable[str], out_dir: str | None = None,
     if out_dir is not None:
         final = final_dir or out_dir
         try:
-            write_outputs(result, out_dir, frf_x, final_dir, points)
+            write_outputs(result, out_dir, frf_x, final_dir, points, workers)
         except OSError as exc:
             result.write_error = f'{final}: cannot write the analysis ({exc.strerror or exc})'
             result.problems.append(Problem(final, result.write_error, True))

@@ -342,3 +342,31 @@ def test_sigkilled_simulation_bag_is_analysed_as_truncated(tmp_path, capsys):
     res = fake_result('pd', 'impulse', K=n)
     want = compute_metrics(res.t, res.q, res.v_a, DESCRIBE['impulse'], None)
     assert run['metrics'] == json.loads(json.dumps(want))
+
+
+def test_an_analysis_takes_runs_analysed_before_instead_of_reading_their_bags_again(tmp_path, monkeypatch):
+    """A study analyses each bag as its run ends, then all of them together: the joint analysis
+    takes those (``loaded``) and reads only the bags it was not given, with the same result."""
+    from smartbeam_ros import recordings
+    from smartbeam_ros.experiment import run_in_process
+    from smartbeam_ros.runconfig import build_run_config
+    bags = []
+    for controller in ('off', 'pd', 'psmc_aac'):
+        bags.append(str(tmp_path / controller))
+        run_in_process(build_run_config(controller, 'impulse', duration=0.3), bags[-1])
+    fresh = analyze_bags(bags)
+    alone = {b: analyze_bags([b]) for b in bags[:2]}
+    read = []
+    real = recordings.load_run
+
+    def load_run(path, problems):
+        read.append(path)
+        return real(path, problems)
+    monkeypatch.setattr(recordings, 'load_run', load_run)
+    joint = analyze_bags(bags, loaded=alone)
+    assert read == [bags[2]]
+    assert [r.bag for r in joint.runs] == [r.bag for r in fresh.runs]
+    assert joint.runs[0] is alone[bags[0]].runs[0]
+    for a, b in zip(joint.runs, fresh.runs):
+        assert json.dumps(a.metrics, sort_keys=True) == json.dumps(b.metrics, sort_keys=True)
+    assert [p.message for p in joint.problems] == [p.message for p in fresh.problems]

@@ -410,3 +410,38 @@ def test_a_switched_run_has_a_closed_loop_per_stretch(tmp_path, captured):
     want, _ = signals.closed_loop_response(plant, cfg.build_controller().model, cfg.controller_params,
                                            1000.0, 0.09, f)
     np.testing.assert_allclose(mag_line.get_ydata(), np.abs(want), rtol=1e-12)
+
+
+def test_figures_drawn_by_worker_processes_are_the_figures_drawn_here(tmp_path):
+    """figures.Drawings with two worker processes (as the smartbeam command draws them): the
+    same files, byte for byte, in the same order as drawn one after another in this process."""
+    import os
+    from smartbeam_ros.analysis import labels_by_disturbance
+    from smartbeam_ros.figures import write_analysis_figures
+    runs = _runs_with_events(tmp_path)
+    problems, paths = [], {}
+    for workers in (1, 2):
+        out = tmp_path / f'workers{workers}'
+        out.mkdir()
+        paths[workers] = write_analysis_figures(runs, labels_by_disturbance(runs), str(out), None,
+                                                None, problems.append, problems.append, workers)
+    assert not problems
+    names = [os.path.basename(p) for p in paths[1]]
+    assert names == [os.path.basename(p) for p in paths[2]]
+    assert {'closed_loop_response.png', 'mode_shapes.png', 'psd_impulse.png'} <= set(names)
+    for here, there in zip(paths[1], paths[2]):
+        with open(here, 'rb') as a, open(there, 'rb') as b:
+            assert a.read() == b.read(), os.path.basename(here)
+
+
+@pytest.mark.parametrize('workers', [1, 2])
+def test_a_figure_that_fails_in_a_worker_fails_the_drawing_as_it_would_here(tmp_path, workers):
+    from smartbeam_ros.figures import Drawings
+    drawings = Drawings(workers)
+    model = BeamModel({})
+    drawings.add(plots.mode_shapes_figure, model, str(tmp_path / 'good.png'))
+    drawings.add(plots.frequency_response_figure, model, 'not a position', str(tmp_path / 'bad.png'))
+    drawings.start()
+    with pytest.raises(ValueError, match='not a position'):
+        drawings.paths()
+    drawings.close()

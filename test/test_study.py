@@ -568,3 +568,28 @@ def test_study_params_and_sweep_keys_take_scalars_and_node_prefixes_as_p_does(tm
         assert cfg.views == same.views
         assert cfg.controller_params['psmc.u'] == [0.5] and cfg.controller_params['pd.kd'] == [kd]
         assert cfg.controller_params['piezo.d31'] == -2.1e-10 != cfg.plant['piezo.d31']
+
+
+def test_psmc_diagnostics_of_a_run_are_those_of_its_simulation(tmp_path):
+    """The study's PSMC+AAC findings from a Run as the analysis loaded it (no second read of
+    the bag) equal those from the bag read again and those of the in-process loop's own
+    diagnostics and sensor voltages."""
+    import numpy as np
+    from smartbeam_ros import topics
+    from smartbeam_ros.experiment import run_in_process, simulate_config
+    from smartbeam_ros.recordings import load_run
+    from smartbeam_ros.runconfig import build_run_config
+    from smartbeam_ros.study.findings import psmc_diagnostics
+    cfg = build_run_config('psmc_aac', 'impulse', duration=1.2)
+    run_in_process(cfg, str(tmp_path / 'b'))
+    run = load_run(str(tmp_path / 'b'), [])
+    params = run.config['controller_params']
+    loaded = psmc_diagnostics(run, params)
+    run.diagnostics = None
+    assert psmc_diagnostics(run, params) == loaded
+    sim, _ = simulate_config(cfg)
+    run.diagnostics = np.hstack([sim.diagnostics[name] for name in topics.DIAGNOSTIC_ROWS])
+    run.v_s = sim.v_s
+    assert psmc_diagnostics(run, params) == loaded
+    assert loaded['samples'] == cfg.n_steps
+    assert min(loaded['max_f_over_U']) > 0 and min(loaded['max_xi_hat']) > 0 and min(loaded['max_u']) > 0

@@ -46,6 +46,7 @@ def run(args) -> int:
     from ..analysis import markdown_table, segments_table
     from ..outputs import OutputDir, relocate
     from ..params import ConfigError
+    from ..figures import worker_count
     from ..recordings import analyze_bags
 
     for x in args.points or ():
@@ -58,7 +59,7 @@ def run(args) -> int:
         # The analysis replaces an old one (or is put in place) only when it is complete.
         with OutputDir(args.out, 'analysis', args.overwrite) as out:
             result = analyze_bags(args.bags, out_dir=out.work, frf_x=args.frf_x, final_dir=out.path,
-                                  points=args.points)
+                                  points=args.points, workers=worker_count())
             if result.exit_code == 0:
                 out.commit()
             else:

@@ -35,11 +35,12 @@ def register(subparsers):
 
 def run(args) -> int:
     from ..locations import check_domain_id
+    from ..figures import worker_count
     from ..study import load_study, run_study
     check_domain_id(args.domain_id)
     study = load_study(args.study)
     summary = run_study(study, args.out, overwrite=args.overwrite, domain_id=args.domain_id,
-                        in_process=args.in_process)
+                        in_process=args.in_process, figure_workers=worker_count())
     for warning in summary.get('warnings', ()):
         print(f'{PROG}: warning: {warning}', file=sys.stderr)
     if not summary['ok']:

@@ -89,7 +89,7 @@ def run_row(rec: dict, arun, out: str) -> dict:
         row['stability'] = {'error': str(exc)}
     if arun.controller == 'psmc_aac':
         try:
-            row['diagnostics'] = psmc_diagnostics(arun.bag, ctrl_p)
+            row['diagnostics'] = psmc_diagnostics(arun, ctrl_p)
         except Exception as exc:  # noqa: BLE001
             row['diagnostics'] = {'error': f'{exc.__class__.__name__}: {exc}'}
     return row
@@ -115,14 +115,15 @@ def stability(plant_p: dict, ctrl_p: dict, rate: float) -> dict | None:
                     + (' (PSMC linear region)' if ctrl_p.get('controller_type') == 'psmc_aac' else '')}
 
 
-def psmc_diagnostics(bag: str, ctrl_p: dict) -> dict:
-    """What the PSMC+AAC did, from the bag's controller diagnostics and sensor voltages."""
-    from ..bag import BagReader
+def psmc_diagnostics(run, ctrl_p: dict) -> dict:
+    """What the PSMC+AAC did, from a run's controller diagnostics and sensor voltages (an
+    analysis.Run; as it read them from the bag, else from the bag again)."""
     from ..model import BeamModel
-    reader = BagReader(bag)
-    arr = reader.arrays_many([topics.DIAGNOSTICS, topics.SENSOR])
-    _, D = arr[topics.DIAGNOSTICS]
-    _, VS = arr[topics.SENSOR]
+    D, VS = run.diagnostics, run.v_s
+    if D is None or VS is None:
+        from ..bag import BagReader
+        arr = BagReader(run.bag).arrays_many([topics.DIAGNOSTICS, topics.SENSOR])
+        D, VS = arr[topics.DIAGNOSTICS][1], arr[topics.SENSOR][1]
     cm = BeamModel(ctrl_p)
     N = cm.n_modes
     rows = {name: D[:, i * N:(i + 1) * N] for i, name in enumerate(topics.DIAGNOSTIC_ROWS)}

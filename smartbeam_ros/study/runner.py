@@ -43,16 +43,19 @@ def _run_on_graph(live, cfg, bag: str, progress):
 
 
 def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | None = None,
-              in_process: bool = False, stream=None, out_stream=None) -> dict:
+              in_process: bool = False, stream=None, out_stream=None, figure_workers: int = 1) -> dict:
     """Run every run, analyse, write study.json and report.md. Returns the summary dict.
 
+    ``figure_workers``: processes drawing the figures (figures.Drawings: more than one only
+    from a main module that is safe to import, as the smartbeam command's).
     Raises ConfigError for bad input (before anything is written). A failing
     run stops the study: the returned dict has ``ok`` False, ``errors``, ``out``
     (where the partial study and its FAILED are) and ``note`` (what was kept).
     """
     cfgs = build_configs(study)
     with OutputDir(out, 'study', overwrite) as od:
-        summary = _run(study, cfgs, od.work, od.path, domain_id, in_process, stream or sys.stderr)
+        summary = _run(study, cfgs, od.work, od.path, domain_id, in_process, stream or sys.stderr,
+                       figure_workers)
         if summary['ok']:
             od.commit()
         else:
@@ -64,7 +67,8 @@ def run_study(study: Study, out: str, overwrite: bool = False, domain_id: int | 
     return summary
 
 
-def _run(study: Study, cfgs, work: str, out: str, domain_id, in_process: bool, stream) -> dict:
+def _run(study: Study, cfgs, work: str, out: str, domain_id, in_process: bool, stream,
+         figure_workers: int = 1) -> dict:
     """The study written into ``work``, described as it will be at ``out``."""
     from ..livegraph import LiveGraph
     n = len(study.runs)
@@ -72,13 +76,14 @@ def _run(study: Study, cfgs, work: str, out: str, domain_id, in_process: bool, s
     print(f'study {study.name}: {n} runs, {how}, output {out}', file=stream, flush=True)
     live = None if in_process else LiveGraph(domain_id)
     try:
-        return _run_all(study, cfgs, work, out, live, in_process, stream)
+        return _run_all(study, cfgs, work, out, live, in_process, stream, figure_workers)
     finally:
         if live is not None:
             live.stop()
 
 
-def _run_all(study: Study, cfgs, work: str, out: str, live, in_process: bool, stream) -> dict:
+def _run_all(study: Study, cfgs, work: str, out: str, live, in_process: bool, stream,
+             figure_workers: int) -> dict:
     n = len(study.runs)
     started = time.monotonic()
     t_start = datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds')
@@ -107,12 +112,15 @@ def _run_all(study: Study, cfgs, work: str, out: str, live, in_process: bool, st
         print(f'{label}: done in {result.wall_time_s:.1f} s (q_rms '
               + ', '.join(f'{v:.3g}' for v in result.metrics['q_rms']) + ')', file=stream, flush=True)
         records.append({'spec': spec, 'cfg': cfg, 'bag': bag, 'wall_time_s': result.wall_time_s,
-                        'timing': result.timing})
+                        'timing': result.timing, 'analysis': result.analysis})
 
     print(f'analysis: metrics table and figures into {out}', file=stream, flush=True)
     from ..recordings import analyze_bags
     # Written into work; the paths it records name the files at out.
-    analysis = analyze_bags([r['bag'] for r in records], out_dir=work, final_dir=out)
+    # Each run's bag was analysed as it ended (its ok says so): not read a second time.
+    analysis = analyze_bags([r['bag'] for r in records], out_dir=work, final_dir=out,
+                            loaded={r['bag']: r['analysis'] for r in records if r['analysis']},
+                            workers=figure_workers)
     fatal = [p.message for p in analysis.problems if p.fatal]
     if fatal or len(analysis.runs) != len(records):
         return _fail(work, study, None, None, fatal or ['analysis lost a run'])
