@@ -26,7 +26,7 @@ import warnings
 from dataclasses import dataclass, field
 from typing import Callable
 
-from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, FIFO_DROPPED_LOG, LIVE_NODE,
+from .node_params import (CONTROLLER_NODE, DISTURBANCE_NODE, LIVE_NODE,
                           PLANT_NODE, RECORDER_DRAIN_TIMEOUT_S, RECORDER_NODE, TEARDOWN_LIMIT_S,
                           TEARDOWN_SIGNAL)
 from .params import ConfigError
@@ -352,7 +352,7 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     plant's step_timeout + 5 s of the last step, in real time within its
     duration + start_timeout + 5 s (after the processes have started).
     """
-    from .graph import Graph, ros_env
+    from .graph import Graph, ros_env, scheduling_warnings
     from .topics import new_run_id
     if cfg.duration <= 0:
         raise ConfigError(f'duration {cfg.duration!r} is invalid; allowed: > 0 s for a recorded run')
@@ -484,10 +484,8 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     if result.plant_stats:
         result.steps = result.plant_stats.get('steps', result.steps)
         result.realtime = result.plant_stats.get('realtime')
+    result.warnings += scheduling_warnings(graph.procs)
     for p in graph.procs:
-        dropped = p.log_line(FIFO_DROPPED_LOG)
-        if dropped:
-            result.warnings.append(f'{p.name}: {dropped}')
         code = p.popen.returncode
         if code == 0:
             continue

@@ -212,6 +212,10 @@ class LiveGraph:
             result.errors.append('interrupted')
             self._abort()
         result.wall_time_s = time.monotonic() - started
+        if self.graph is not None:
+            # A node that gave up SCHED_FIFO runs every later run of the graph without it too.
+            from .graph import scheduling_warnings
+            result.warnings += scheduling_warnings(self.graph.procs)
         result.ok = not result.errors
         if result.ok:
             t0 = time.monotonic()

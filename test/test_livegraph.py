@@ -115,6 +115,31 @@ def test_a_node_that_died_between_runs_is_reported_and_nothing_runs(tmp_path, ro
     assert not os.path.exists(tmp_path / 'b')
 
 
+def test_a_node_that_gave_up_sched_fifo_is_reported_in_every_later_run(tmp_path, ros_domain):
+    """The kernel's SIGXCPU (a SCHED_FIFO thread ran away, test_nodes reproduces it) sent here
+    to the graph's controller: it drops to normal scheduling for the rest of its life, and
+    every later run on the graph says so, though the runs themselves are complete."""
+    import time
+    cfg = cfg_for('pd', 'impulse', duration=0.2)
+    with LiveGraph(ros_domain) as live:
+        live.start(cfg)
+        first = live.run(cfg, str(tmp_path / 'a'))
+        assert first.ok and not any('SCHED_FIFO' in w for w in first.warnings), first.warnings
+        controller = next(p for p in live.graph.procs if p.name == CONTROLLER_NODE)
+        assert os.sched_getscheduler(controller.popen.pid) == os.SCHED_FIFO
+        controller.popen.send_signal(signal.SIGXCPU)
+        deadline = time.monotonic() + 10
+        while os.sched_getscheduler(controller.popen.pid) != os.SCHED_OTHER and time.monotonic() < deadline:
+            time.sleep(0.05)
+        later = [live.run(cfg, str(tmp_path / name)) for name in ('b', 'c')]
+    for result in later:
+        assert result.ok and result.complete, result.errors
+        assert [w for w in result.warnings if 'SCHED_FIFO' in w] == \
+            [f'{CONTROLLER_NODE}: realtime: SCHED_FIFO dropped: a thread ran 0.5 s without blocking '
+             '(the loop cannot keep up with its rate on this machine); the node runs on with normal '
+             'scheduling so the rest of the machine runs'], result.warnings
+
+
 def test_attaching_checks_the_graphs_read_only_values(tmp_path, ros_domain):
     cfg = cfg_for('pd', 'impulse', duration=0.2)
     with LiveGraph(ros_domain) as owner:
