@@ -159,6 +159,6 @@ def test_wait_for_readers_waits_with_the_given_wait_and_says_which_reader_is_mis
     assert not wait_for_readers(graph, [(a, 2), (never, 2)], 0.05, wait=spins.append)
     assert graph.logger.lines == ['/never: 1 of 2 readers matched after 0.05 s; publishing anyway']
     # A node asked to stop (or a plant whose run ended) does not wait out the timeout.
-    looks = never.looks
-    assert not wait_for_readers(graph, [(never, 2)], 1e6, waiting=lambda: False, then='x')
-    assert never.looks - looks == 2 and graph.logger.lines[-1].endswith('after 1e+06 s; x')
+    looks, lines = never.looks, len(graph.logger.lines)
+    assert not wait_for_readers(graph, [(never, 2)], 1e6, waiting=lambda: False)
+    assert never.looks - looks == 1 and len(graph.logger.lines) == lines

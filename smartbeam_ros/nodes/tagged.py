@@ -61,17 +61,20 @@ def wait_for_readers(node, wanted, timeout: float, *, wait=time.sleep, waiting=N
     """Before a node's first sample of a run: until each (TaggedPublisher, readers) in
     ``wanted`` has matched that many subscriptions (only a matched reader is sent what is
     published: volatile durability), at most ``timeout`` in all, and only while ``waiting()``
-    holds (default: the node was not asked to stop). ``wait(seconds)`` passes the time between
-    looks: a sleep, or the spin of a node that must keep serving meanwhile. A reader not matched
-    in time is logged (``log``, default the node's error log) with what happens ``then``; what
-    it misses, the recorder reports as missing samples. True when all matched."""
+    holds (default: the node was not asked to stop; then it returns False at once, its end
+    says why). ``wait(seconds)`` passes the time between looks: a sleep, or the spin of a node
+    that must keep serving meanwhile. A reader not matched in time is logged (``log``, default
+    the node's error log) with what happens ``then``; what it misses, the recorder reports as
+    missing samples. True when all matched."""
     deadline = time.monotonic() + timeout
     waiting = waiting or (lambda: not STOP.is_set())
     while True:
         short = [(pub, n) for pub, n in wanted if pub.publisher.get_subscription_count() < n]
         if not short:
             return True
-        if time.monotonic() > deadline or not waiting():
+        if not waiting():
+            return False
+        if time.monotonic() > deadline:
             break
         wait(0.005)
     (log or node.get_logger().error)(
