@@ -340,7 +340,14 @@ def test_sigkilled_simulation_bag_is_analysed_as_truncated(tmp_path, capsys):
     n = run['samples']
     assert n >= 200 and n % 200 == 0  # whole 0.2 s chunks of 1 kHz samples
     res = fake_result('pd', 'impulse', K=n)
-    want = compute_metrics(res.t, res.q, res.v_a, DESCRIBE['impulse'], None)
+    # The bag stores the plant, so its settling window is the plant's (3 periods of its
+    # slowest mode): the same samples with the same window, computed without the bag. (With
+    # no window the two differed whenever the kill left a record ending within a window of
+    # the last exceedance: 1 run in 4.)
+    from smartbeam_ros.analysis import settling_window_of
+    window = settling_window_of(run_config('pd', 'impulse'))
+    assert window is not None
+    want = compute_metrics(res.t, res.q, res.v_a, DESCRIBE['impulse'], None, settling_window=window)
     assert run['metrics'] == json.loads(json.dumps(want))
 
 
