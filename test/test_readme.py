@@ -163,13 +163,13 @@ def test_workspace_build_and_a_hand_started_run_with_a_switch(home):
     assert stored['plant']['duration'] == 10.0 and stored['plant']['mode'] == 'lockstep'
     switches = recorded_switches(bag, 1000.0)
     files = [f'{REPO}/config/{n}.yaml' for n in ('beam', 'controller_psmc_aac', 'disturbance_sine', 'plant')]
-    if switches:   # the switch landed while the plant ran
-        assert run['controller'] == 'psmc_aac -> pd'
-        assert [(e.at, dict(e.changes)) for e in switches] == [(switches[0].at, {'controller_type': 'pd'})]
-        cfg = build_run_config(param_files=files, duration=10.0, events=switches)
-    else:          # a slow machine: it landed before the plant's first sample
-        assert run['controller'] == 'pd'
-        cfg = build_run_config(param_files=files, duration=10.0, overrides={'controller_type': 'pd'})
+    # The switch lands in the plant's hold before sample 5000 (without the hold, a run of 3 s
+    # here was over before the switch came); on a machine that takes more than the block's 15 s
+    # to reach the hold, before it: either way in the run, and the oracle says where.
+    assert run['controller'] == 'psmc_aac -> pd'
+    assert [dict(e.changes) for e in switches] == [{'controller_type': 'pd'}]
+    assert 0.0 < switches[0].at <= 5.0
+    cfg = build_run_config(param_files=files, duration=10.0, events=switches)
     assert_bag_equals_oracle(bag, cfg)
 
 

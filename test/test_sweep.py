@@ -87,7 +87,9 @@ def test_an_interrupted_sweep_resumes_computing_only_the_missing_runs(tmp_path):
     try:
         deadline = time.monotonic() + 120
         while time.monotonic() < deadline and proc.poll() is None:
-            if os.path.isdir(out / 'chunks') and len(os.listdir(out / 'chunks')) >= 3:
+            # saved chunks, not the one being written (chunks finish out of order on a cluster)
+            if os.path.isdir(out / 'chunks') and \
+                    len([f for f in os.listdir(out / 'chunks') if f.endswith('.json')]) >= 3:
                 break
             time.sleep(0.05)
         proc.send_signal(signal.SIGINT)
