@@ -121,14 +121,20 @@ class Drawings:
         self.jobs.append((draw, args, kwargs))
 
     def start(self) -> None:
-        """Hand the figures added so far to the workers (with one worker: nothing yet)."""
+        """Hand the figures added so far to the workers (with one worker: nothing yet). Where
+        no worker can be started (no POSIX semaphores, as in some containers) the figures are
+        drawn in this process, the same files."""
         if self.workers > 1 and len(self.jobs) > 1:
             import multiprocessing
             from concurrent.futures import ProcessPoolExecutor
-            self._pool = ProcessPoolExecutor(min(self.workers, len(self.jobs)),
-                                             mp_context=multiprocessing.get_context('forkserver'))
-            self._futures = [self._pool.submit(draw, *args, **kwargs)
-                             for draw, args, kwargs in self.jobs]
+            try:
+                self._pool = ProcessPoolExecutor(min(self.workers, len(self.jobs)),
+                                                 mp_context=multiprocessing.get_context('forkserver'))
+                self._futures = [self._pool.submit(draw, *args, **kwargs)
+                                 for draw, args, kwargs in self.jobs]
+            except (OSError, NotImplementedError, ImportError):
+                self.close()
+                self._futures = []
 
     def paths(self) -> list[str]:
         """Every figure's path, in the order added, once drawn; a figure that failed raises

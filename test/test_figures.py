@@ -445,3 +445,21 @@ def test_a_figure_that_fails_in_a_worker_fails_the_drawing_as_it_would_here(tmp_
     with pytest.raises(ValueError, match='not a position'):
         drawings.paths()
     drawings.close()
+
+
+def test_figures_are_drawn_here_where_no_worker_process_can_start(tmp_path, monkeypatch):
+    """No POSIX semaphores (some containers): the pool cannot be made, the same figures are
+    drawn in this process."""
+    import concurrent.futures
+    from smartbeam_ros.figures import Drawings
+
+    def no_pool(*args, **kwargs):
+        raise OSError(38, 'Function not implemented')
+    monkeypatch.setattr(concurrent.futures, 'ProcessPoolExecutor', no_pool)
+    model = BeamModel({})
+    drawings = Drawings(2)
+    drawings.add(plots.mode_shapes_figure, model, str(tmp_path / 'a.png'))
+    drawings.add(plots.frequency_response_figure, model, 0.09, str(tmp_path / 'b.png'))
+    drawings.start()
+    assert drawings.paths() == [str(tmp_path / 'a.png'), str(tmp_path / 'b.png')]
+    assert (tmp_path / 'a.png').stat().st_size > 0 and (tmp_path / 'b.png').stat().st_size > 0
