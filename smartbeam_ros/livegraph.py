@@ -151,6 +151,8 @@ class LiveGraph:
             from .rosclient import GraphClient
             self.client = GraphClient('smartbeam_session', self.domain_id)
             self.client.watch_status()
+            from .node_params import FIFO_DROPPED_LOG
+            self.client.watch_log(FIFO_DROPPED_LOG)
 
     def stop(self) -> None:
         from .experiment import _stop_in_order
@@ -212,10 +214,15 @@ class LiveGraph:
             result.errors.append('interrupted')
             self._abort()
         result.wall_time_s = time.monotonic() - started
-        if self.graph is not None:
-            # A node that gave up SCHED_FIFO runs every later run of the graph without it too.
-            from .graph import scheduling_warnings
-            result.warnings += scheduling_warnings(self.graph.procs)
+        # A node that gave up SCHED_FIFO runs every later run of the graph without it too: from
+        # the logs of the nodes started here, and from /rosout for nodes started elsewhere.
+        from .graph import scheduling_warnings
+        dropped = scheduling_warnings(self.graph.procs) if self.graph is not None else []
+        if self.client is not None:
+            named = {line.split(':', 1)[0] for line in dropped}
+            dropped += [f'{node}: {line}' for node, line in sorted(self.client.marked.items())
+                        if node in NODES and node not in named]
+        result.warnings += dropped
         result.ok = not result.errors
         if result.ok:
             t0 = time.monotonic()

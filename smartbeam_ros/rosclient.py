@@ -41,6 +41,8 @@ class GraphClient:
         self._status_sub = None
         self.statuses: list[dict] = []
         self.recorder_statuses: list[str] = []
+        self._log_sub = None
+        self.marked: dict[str, str] = {}   # node -> its first /rosout line holding the marker
 
     def close(self) -> None:
         try:
@@ -249,6 +251,20 @@ class GraphClient:
             self._recorder_sub = self.node.create_subscription(
                 String, RECORDER_STATUS, lambda msg: self.recorder_statuses.append(msg.data),
                 latched_qos())
+
+    def watch_log(self, marker: str) -> None:
+        """Collect in ``marked`` the first line holding ``marker`` that each node logs on
+        /rosout (rcl's own log topic; its QoS keeps a node's last 10 s for a late reader)."""
+        from rcl_interfaces.msg import Log
+        from rclpy.qos import qos_profile_rosout_default
+
+        def on_log(msg) -> None:
+            at = msg.msg.find(marker)
+            if at >= 0:
+                self.marked.setdefault(msg.name.lstrip('/'), msg.msg[at:].strip())
+        if self._log_sub is None:
+            self._log_sub = self.node.create_subscription(Log, '/rosout', on_log,
+                                                          qos_profile_rosout_default)
 
     def _on_status(self, msg) -> None:
         try:

@@ -118,7 +118,8 @@ def test_a_node_that_died_between_runs_is_reported_and_nothing_runs(tmp_path, ro
 def test_a_node_that_gave_up_sched_fifo_is_reported_in_every_later_run(tmp_path, ros_domain):
     """The kernel's SIGXCPU (a SCHED_FIFO thread ran away, test_nodes reproduces it) sent here
     to the graph's controller: it drops to normal scheduling for the rest of its life, and
-    every later run on the graph says so, though the runs themselves are complete."""
+    every later run on the graph says so, though the runs themselves are complete: from the
+    node's log where this session started the graph, from /rosout where it attached."""
     import time
     cfg = cfg_for('pd', 'impulse', duration=0.2)
     with LiveGraph(ros_domain) as live:
@@ -132,6 +133,10 @@ def test_a_node_that_gave_up_sched_fifo_is_reported_in_every_later_run(tmp_path,
         while os.sched_getscheduler(controller.popen.pid) != os.SCHED_OTHER and time.monotonic() < deadline:
             time.sleep(0.05)
         later = [live.run(cfg, str(tmp_path / name)) for name in ('b', 'c')]
+        with LiveGraph(ros_domain) as attached:
+            attached.attach(cfg)
+            assert attached.graph is None
+            later.append(attached.run(cfg, str(tmp_path / 'd')))
     for result in later:
         assert result.ok and result.complete, result.errors
         assert [w for w in result.warnings if 'SCHED_FIFO' in w] == \
