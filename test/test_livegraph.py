@@ -137,6 +137,10 @@ def test_a_node_that_gave_up_sched_fifo_is_reported_in_every_later_run(tmp_path,
             attached.attach(cfg)
             assert attached.graph is None
             later.append(attached.run(cfg, str(tmp_path / 'd')))
+        # A run at another rate restarts the graph: fresh processes, under SCHED_FIFO again.
+        fresh = live.run(cfg_for('pd', 'impulse', duration=0.2, sample_rate=500.0), str(tmp_path / 'e'))
+        assert live.starts == 8
+    assert fresh.ok and not any('SCHED_FIFO' in w for w in fresh.warnings), (fresh.errors, fresh.warnings)
     for result in later:
         assert result.ok and result.complete, result.errors
         assert [w for w in result.warnings if 'SCHED_FIFO' in w] == \
