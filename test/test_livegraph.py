@@ -68,12 +68,13 @@ def test_a_run_needing_another_rate_restarts_the_graph(tmp_path, ros_domain):
     with LiveGraph(ros_domain) as live:
         first = cfg_for('pd', 'impulse', duration=0.2)
         live.start(first)
-        assert live.run(first, str(tmp_path / 'a')).ok
+        a = live.run(first, str(tmp_path / 'a'))
+        assert a.ok, (a.errors, a.warnings)
         other = cfg_for('pd', 'impulse', duration=0.2, sample_rate=500.0)
         assert 'sample_rate' in live.needs_restart(other)
         result = live.run(other, str(tmp_path / 'b'))
-        assert result.ok, result.errors
-        assert live.starts == 8
+        assert result.ok, (result.errors, result.warnings)
+        assert live.starts == 8, live.starts
     assert_bag_equals_oracle(tmp_path / 'b', other)
 
 
@@ -105,7 +106,8 @@ def test_a_node_that_died_between_runs_is_reported_and_nothing_runs(tmp_path, ro
     cfg = cfg_for('pd', 'impulse', duration=0.2)
     with LiveGraph(ros_domain) as live:
         live.start(cfg)
-        assert live.run(cfg, str(tmp_path / 'a')).ok
+        a = live.run(cfg, str(tmp_path / 'a'))
+        assert a.ok, (a.errors, a.warnings)
         controller = next(p for p in live.graph.procs if p.name == CONTROLLER_NODE)
         controller.popen.kill()
         controller.popen.wait(timeout=10)
