@@ -222,6 +222,7 @@ def _analysis_figures(drawings, runs, labels, out_dir, frf_x, points, warn, fata
     closed = closed_loop_figure(model, x, runs, models, os.path.join(out_dir, 'closed_loop_response.png'),
                                 warn)
     paths = drawings.paths()
+    # in the order drawn before: ..., frequency response, closed loop, mode shapes (added last)
     return paths[:-1] + ([closed] if closed else []) + paths[-1:]
 
 

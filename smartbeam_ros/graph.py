@@ -69,16 +69,12 @@ class Proc:
         return None
 
 
-def scheduling_warnings(procs) -> list[str]:
-    """'<node>: realtime: SCHED_FIFO dropped: ...' for each process whose log says it gave up
+def fifo_dropped(procs) -> dict[str, str]:
+    """{node: 'realtime: SCHED_FIFO dropped: ...'} for each process whose log says it gave up
     real-time scheduling (nodes.common: a runaway thread); it stays so for the process's life."""
     from .node_params import FIFO_DROPPED_LOG
-    out = []
-    for p in procs:
-        line = p.log_line(FIFO_DROPPED_LOG)
-        if line:
-            out.append(f'{p.name}: {line}')
-    return out
+    lines = {p.name: p.log_line(FIFO_DROPPED_LOG) for p in procs}
+    return {name: line for name, line in lines.items() if line}
 
 
 class Graph:

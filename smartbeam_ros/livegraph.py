@@ -216,13 +216,12 @@ class LiveGraph:
         result.wall_time_s = time.monotonic() - started
         # A node that gave up SCHED_FIFO runs every later run of the graph without it too: from
         # the logs of the nodes started here, and from /rosout for nodes started elsewhere.
-        from .graph import scheduling_warnings
-        dropped = scheduling_warnings(self.graph.procs) if self.graph is not None else []
-        if self.client is not None:
-            named = {line.split(':', 1)[0] for line in dropped}
-            dropped += [f'{node}: {line}' for node, line in sorted(self.client.marked.items())
-                        if node in NODES and node not in named]
-        result.warnings += dropped
+        from .graph import fifo_dropped
+        dropped = dict(self.client.marked) if self.client is not None else {}
+        if self.graph is not None:
+            dropped.update(fifo_dropped(self.graph.procs))
+        result.warnings += [f'{node}: {line}' for node, line in sorted(dropped.items())
+                            if node in NODES]
         result.ok = not result.errors
         if result.ok:
             t0 = time.monotonic()
