@@ -609,7 +609,9 @@ def format_results(r: dict) -> str:
             f"{100 * rt.get('deadline_miss_fraction', nan):.2f} %, latency p50 "
             f"{rt.get('latency_us_p50', nan):.0f} us, p99 {rt.get('latency_us_p99', nan):.0f} us "
             f"({rt.get('p99_ratio_to_ping_pong_p99') or nan:.2f} x the ping-pong p99), "
-            f"max {rt.get('latency_us_max', nan):.0f} us, watchdog trips {rt.get('watchdog_trips')}"
+            f"max {rt.get('latency_us_max', nan):.0f} us, watchdog trips {rt.get('watchdog_trips')}; "
+            f"samples published after their nominal time by p50 {rt.get('publish_late_us_p50', nan):.0f} us, "
+            f"p99 {rt.get('publish_late_us_p99', nan):.0f} us"
             + ('' if rt.get('ok') else ' - NOT COMPLETE'))
     fl = r.get('flood')
     if fl:

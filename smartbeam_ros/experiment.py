@@ -612,6 +612,8 @@ def analyse(result: ExperimentResult, out: str) -> None:
                 f'{rt.get("latency_us_p99", float("nan")):.0f} us')
         for key, what in (('commands_late', 'commands refused as older than max_command_age'),
                           ('stale_ticks', 'samples with zero actuation (no fresh command)'),
-                          ('watchdog_trips', 'watchdog trips')):
+                          ('watchdog_trips', 'watchdog trips'),
+                          ('overruns', 'overruns (ticks more than 10 periods late: every later '
+                                       'sample is that much behind its nominal time)')):
             if rt.get(key):
                 result.warnings.append(f'real time: {rt[key]} {what}')

@@ -15,8 +15,9 @@ publication sequence number of the message info). The plant uses both:
 - :class:`RealtimeLoopStats`: in real time, each command is matched to the
   sample it answers: a deadline miss is a sample whose command had not
   arrived when the next tick came, latency is arrival minus the publication
-  time of that very sample, and a command older than ``max_age`` samples is
-  refused as late.
+  time of that very sample, a command older than ``max_age`` samples is
+  refused as late, and the publication of each sample is timed against its
+  nominal time t0 + k T (how late the loop's ticks really were).
 """
 from __future__ import annotations
 
@@ -179,6 +180,13 @@ class RealtimeLoopStats:
         self.late = 0
         self.received = 0
         self.newest_k = -1                                     # newest command taken
+        self.t0_ns = None                                      # sample 0's nominal time
+        self.period_ns = 0
+        self.overruns = 0                                      # schedule restarts (plant_node)
+
+    def start(self, t0_ns: int, period_ns: int) -> None:
+        """Sample k is due at t0_ns + k period_ns (the plant's monotonic clock)."""
+        self.t0_ns, self.period_ns = int(t0_ns), int(period_ns)
 
     def published(self, k: int, now_ns: int) -> None:
         if k < len(self.sent_ns):
@@ -214,9 +222,18 @@ class RealtimeLoopStats:
         out = {'steps': int(steps), 'rate_hz': float(rate), 'deadline_misses': int(self.misses),
                'deadline_miss_fraction': float(self.misses / max(steps, 1)),
                'commands_received': int(self.received), 'commands_late': int(self.late),
-               'max_command_age': self.max_age}
+               'max_command_age': self.max_age, 'overruns': int(self.overruns)}
         if lat.size:
             out.update(latency_us_p50=float(np.percentile(lat, 50)),
                        latency_us_p99=float(np.percentile(lat, 99)),
                        latency_us_max=float(lat.max()))
+        sent = self.sent_ns[:n] > 0
+        if self.t0_ns is not None and sent.any():
+            # A sample published after its nominal time is a late tick (wake-up and the
+            # loop's own work): the controller sees it that much later than t0 + k T.
+            due = self.t0_ns + np.flatnonzero(sent).astype(np.int64) * self.period_ns
+            late = (self.sent_ns[:n][sent] - due) / 1e3
+            out.update(publish_late_us_p50=float(np.percentile(late, 50)),
+                       publish_late_us_p99=float(np.percentile(late, 99)),
+                       publish_late_us_max=float(late.max()))
         return out

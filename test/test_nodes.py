@@ -335,6 +335,69 @@ def test_the_cpu_wakeup_latency_request_is_the_kernels_while_held_and_gone_after
     assert request.hold(node, 0) is False and 'not applied' in node.logger.warnings[-1]
 
 
+_SLACK_CHILD = """
+import os, sys
+from smartbeam_ros.nodes import common
+if sys.argv[1] == 'tighten':
+    common.tighten_timer_slack()
+if sys.argv[1] == 'fifo_drop':
+    common.tighten_timer_slack()
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))
+    except PermissionError:
+        print('no-fifo', flush=True)
+    else:
+        print('fifo', common.timer_slack_ns(), flush=True)
+        common._to_normal_scheduling()   # what SIGXCPU does
+print('ready', common.timer_slack_ns(), flush=True)
+sys.stdin.read()
+"""
+
+
+def test_timer_slack_one_nanosecond_as_the_kernel_reports_it_also_after_a_fifo_drop():
+    """The real-time plant's loop thread asks for 1 ns of timer slack: read by this process
+    from /proc/<pid>/timerslack_ns (the kernel's value for the child's main thread). A thread
+    leaving SCHED_FIFO (where the kernel gives it none) gets the kernel's default back unless
+    the node asks again, which it does when it drops FIFO."""
+    def child(mode):
+        p = subprocess.Popen([sys.executable, '-c', _SLACK_CHILD, mode], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, text=True)
+        lines = []
+        while not lines or not lines[-1].startswith('ready'):
+            lines.append(p.stdout.readline().strip())
+            assert lines[-1], f'child {mode} ended early'
+        with open(f'/proc/{p.pid}/timerslack_ns') as f:
+            kernel = int(f.read())
+        p.communicate('')
+        return lines, kernel
+
+    lines, default = child('plain')
+    assert lines == [f'ready {default}']          # the module itself changes nothing
+    lines, kernel = child('tighten')
+    assert kernel == 1 and lines == ['ready 1']
+    lines, kernel = child('fifo_drop')
+    if lines[0] == 'no-fifo':                      # without CAP_SYS_NICE: nothing to drop
+        assert kernel == 1
+    else:
+        assert lines == ['fifo 0', 'ready 1'] and kernel == 1
+
+
+def test_publish_lateness_is_against_each_samples_nominal_time():
+    """RealtimeLoopStats: sample k is due at t0 + k T; hand-made publication times."""
+    from smartbeam_ros.steps import RealtimeLoopStats
+    stats = RealtimeLoopStats(10, max_age=2)
+    t0, T = 5_000_000, 1_000_000
+    stats.start(t0, T)
+    late_us = [12, 30, 7, 950, 18]
+    for k, late in enumerate(late_us):
+        stats.published(k, t0 + k * T + late * 1000)
+    out = stats.summary(5, 1000.0)
+    assert out['publish_late_us_p50'] == 18
+    assert out['publish_late_us_max'] == 950
+    assert out['publish_late_us_p99'] == pytest.approx(30 + 0.96 * (950 - 30))   # 4 gaps: 99 % at 3.96
+    assert 'publish_late_us_p50' not in RealtimeLoopStats(10, 2).summary(0, 1000.0)
+
+
 # ------------------------------------------------------------------ between runs
 def _idle_spinner_node(domain):
     """A node served by FastSpinner as the nodes are: one hot subscription, its parameter

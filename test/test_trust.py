@@ -143,10 +143,18 @@ def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_doma
     act = tester.create_publisher(Float64MultiArray, '/beam/actuator_voltage', qos)
     dist = tester.create_publisher(Float64MultiArray, '/beam/disturbance', qos)
     late, sent, sensor_at = {}, {}, {}
+    running, slack = [], []
+    from std_msgs.msg import String
+    from smartbeam_ros.qos import latched_qos
+    tester.create_subscription(String, '/beam/plant_status', lambda m: running.extend(
+        [json.loads(m.data)] if json.loads(m.data).get('state') == 'running' else []), latched_qos())
 
     def on_sensor(msg, info):
         k, run = tag_of(msg)
         sensor_at[k] = info['source_timestamp']   # the plant's clock: when it published sample k
+        if k == 500:   # the kernel's timer slack of the plant's loop thread (its main thread)
+            with open(f'/proc/{proc.popen.pid}/timerslack_ns') as f:
+                slack.append(int(f.read()))
         if k in late or 300 <= k < 400:
             pass
         elif 600 <= k < 650:
@@ -194,6 +202,68 @@ def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_doma
     mine = np.array([(sent[k] - sensor_at[k]) / 1e3 for k in sent])
     assert rt['latency_us_p50'] >= np.percentile(mine, 50) * 0.5
     assert rt['latency_us_p50'] <= np.percentile(mine, 50) + 5000
+    # Each sample's publication against its nominal time t0 + k T, from the tester's side: the
+    # middleware's source timestamps against the t0 the plant announced (wall clock). The
+    # plant times it just after its publish returns, so it may read a little later.
+    t0 = running[0]['t0_wall_ns']
+    theirs = np.array([(sensor_at[k] - t0 - k * 1_000_000) / 1e3 for k in sorted(sensor_at)])
+    assert np.percentile(theirs, 50) - 50 <= rt['publish_late_us_p50'] <= np.percentile(theirs, 50) + 250, \
+        (rt, np.percentile(theirs, [50, 99]))
+    assert rt['publish_late_us_max'] >= rt['publish_late_us_p99'] >= rt['publish_late_us_p50'] >= 0
+    # The loop thread waits with 1 ns of timer slack (normal scheduling here: the kernel's
+    # default would be 50 us), as the kernel reports it during the run and the plant after.
+    assert slack == [1] and rt['timer_slack_ns'] == 1, (slack, rt)
+
+
+def test_a_plant_stopped_mid_run_reports_the_overrun_and_how_late_its_samples_came(
+        tester, ros_domain, tmp_path):
+    """SIGSTOP the real-time plant for 150 ms at sample 300 (a loop preempted or paged out):
+    it does not catch up in a burst; it counts the overrun, and every later sample is ~150 ms
+    behind its nominal time t0 + k T, as the tester sees it from the middleware's source
+    timestamps against the t0 the plant announced."""
+    import threading
+    from std_msgs.msg import Float64MultiArray, String
+    from smartbeam_ros.qos import data_qos, latched_qos
+    cfg = build_run_config('pd', 'none', duration=1.0, mode='realtime')
+    params = str(tmp_path / 'p.yaml')
+    cfg.write_node_params(params, {'plant_node': {'peers.controller': 'tester', 'peers.disturbance': 'tester',
+                                                  'qos_depth': 1000, 'watchdog_timeout': 1.0,
+                                                  'start_settle': 2.0}})
+    qos = data_qos(1000)
+    act = tester.create_publisher(Float64MultiArray, '/beam/actuator_voltage', qos)
+    dist = tester.create_publisher(Float64MultiArray, '/beam/disturbance', qos)
+    sensor_at, running = {}, []
+    tester.create_subscription(String, '/beam/plant_status', lambda m: running.extend(
+        [json.loads(m.data)] if json.loads(m.data).get('state') == 'running' else []), latched_qos())
+
+    def on_sensor(msg, info):
+        k, run = tag_of(msg)
+        sensor_at[k] = info['source_timestamp']
+        act.publish(tagged([0.0, 0.0], k, run))
+        dist.publish(tagged([0.0], k + 1, run))
+        if k == 300:
+            os.kill(proc.popen.pid, signal.SIGSTOP)
+            threading.Timer(0.15, os.kill, (proc.popen.pid, signal.SIGCONT)).start()
+
+    tester.create_subscription(Float64MultiArray, '/beam/sensor_voltage', on_sensor, qos)
+    proc = Proc('plant_node', ['--ros-args', '--params-file', params], ros_domain, tmp_path)
+    try:
+        assert spin_until(tester, lambda: proc.popen.poll() is not None, 90.0)
+    finally:
+        os.kill(proc.popen.pid, signal.SIGCONT) if proc.popen.poll() is None else None
+        proc.stop()
+    out = proc.text()
+    assert proc.popen.returncode == 0, out[-800:]
+    rt = json.loads(next(line for line in out.splitlines() if line.startswith('stats '))[6:])['realtime']
+    assert rt['steps'] == 1000 and rt['overruns'] >= 1, rt
+    t0 = running[0]['t0_wall_ns']
+    theirs = {k: (sensor_at[k] - t0 - k * 1_000_000) / 1e3 for k in sensor_at}
+    after = np.median([theirs[k] for k in theirs if k > 400])
+    assert 120_000 <= after <= 400_000, after           # the 150 ms are not made up
+    assert np.median([theirs[k] for k in theirs if k < 300]) < 5_000
+    assert rt['publish_late_us_max'] >= 120_000
+    mid = np.median(list(theirs.values()))   # over the same samples as the plant's
+    assert mid - 50 <= rt['publish_late_us_p50'] <= mid + 250, (rt, mid)
 
 
 # ------------------------------------------------------------------ one time base

@@ -114,7 +114,9 @@ def run(args) -> int:
             print(f"real time: {rt.get('deadline_misses', 0)} deadline misses in {rt.get('steps')} "
                   f"samples ({100 * rt.get('deadline_miss_fraction', 0.0):.2f} %), latency p50 "
                   f"{rt.get('latency_us_p50', float('nan')):.0f} us, p99 "
-                  f"{rt.get('latency_us_p99', float('nan')):.0f} us")
+                  f"{rt.get('latency_us_p99', float('nan')):.0f} us; samples published "
+                  f"{rt.get('publish_late_us_p50', float('nan')):.0f} us (p50), "
+                  f"{rt.get('publish_late_us_p99', float('nan')):.0f} us (p99) after their time")
         if report['bag']:
             state = {True: 'complete', False: 'INCOMPLETE', None: 'not checked'}[result.complete]
             print(f'bag: {report["bag"]} ({state}{", truncated" if result.truncated else ""})')

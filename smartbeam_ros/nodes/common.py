@@ -92,6 +92,39 @@ def _to_normal_scheduling() -> None:
             os.sched_setscheduler(int(tid), os.SCHED_OTHER, os.sched_param(0))
         except OSError:
             pass   # a thread that ended meanwhile
+    if _TIGHT_SLACK:
+        # Leaving SCHED_FIFO gives the thread the default 50 us slack back (kernel 6.x).
+        tighten_timer_slack()
+
+
+# Under normal scheduling the kernel may end a timed wait up to the thread's timer slack late
+# (50 us by default; SCHED_FIFO threads have none): a real-time tick at 2 kHz lost a tenth of
+# its period to it on every sample. cyclictest sets it to 1 ns for the same reason.
+_PR_SET_TIMERSLACK, _PR_GET_TIMERSLACK = 29, 30
+_TIGHT_SLACK: list[bool] = []     # this process asked for it (kept across a FIFO drop)
+
+
+def _prctl(option: int, value: int = 0) -> int:
+    import ctypes
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return libc.prctl(option, ctypes.c_ulong(value), ctypes.c_ulong(0), ctypes.c_ulong(0),
+                          ctypes.c_ulong(0))
+    except (OSError, AttributeError):
+        return -1   # no prctl (not Linux)
+
+
+def tighten_timer_slack() -> int | None:
+    """The calling thread's timer slack to 1 ns; returns timer_slack_ns() afterwards."""
+    _TIGHT_SLACK[:] = [True]
+    _prctl(_PR_SET_TIMERSLACK, 1)
+    return timer_slack_ns()
+
+
+def timer_slack_ns() -> int | None:
+    """The kernel's timer slack of the calling thread (0 under SCHED_FIFO), None where unknown."""
+    value = _prctl(_PR_GET_TIMERSLACK)
+    return value if value >= 0 else None
 
 
 def _drop_fifo(node) -> None:

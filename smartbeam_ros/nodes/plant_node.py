@@ -27,8 +27,9 @@ At the tick that ends sample k the plant applies the newest command, if the
 sample it answers is at most ``max_command_age`` samples old (older ones are
 refused as late; a held command that grows older gives zero), and h(k) as
 tagged (held from the sample before when it is missing, and counted). A
-deadline miss is a sample whose command had not arrived by the next tick.
-A watchdog zeroes the actuation after ``watchdog_timeout`` without commands.
+deadline miss is a sample whose command had not arrived by the next tick;
+each sample's publication is timed against its nominal time (the loop's
+thread waits with a 1 ns timer slack, not the kernel's 50 us). A watchdog zeroes the actuation after ``watchdog_timeout`` without commands.
 
 Safe state: on divergence (the deflection bound, safety.max_deflection), an
 emergency stop (/beam/emergency_stop, topic or service) and a stop signal,
@@ -49,7 +50,8 @@ from ..params import ConfigError
 from ..qos import data_qos, latched_qos, realtime_depth
 from ..simulation import DiscretePlant, sample_time_ns
 from ..steps import LockstepInput, RealtimeLoopStats, Refused, StepError
-from .common import STOP_REASON, CpuWakeupLatency, FastSpinner, apply_realtime_priority, run_node, running
+from .common import (STOP_REASON, CpuWakeupLatency, FastSpinner, apply_realtime_priority, run_node,
+                     running, tighten_timer_slack, timer_slack_ns)
 from .estop import EmergencyStop
 from .parameters import install_validator, make_node
 from .tagged import Held, TaggedInput, TaggedPublisher, publish_reliably, wait_for_readers
@@ -431,7 +433,8 @@ class PlantNode:
         if not self.lockstep:
             rt = self.rt.summary(self.k, self.rate)
             rt.update(watchdog_trips=self.watchdog_trips, stale_ticks=self.stale_ticks,
-                      disturbance_missing=self.h_missing, max_applied_age=self.max_applied_age)
+                      disturbance_missing=self.h_missing, max_applied_age=self.max_applied_age,
+                      timer_slack_ns=timer_slack_ns())
             body['realtime'] = rt
         if self._loop_started is not None:
             body['loop_wall_s'] = time.monotonic() - self._loop_started
@@ -565,6 +568,8 @@ class PlantNode:
             self._spin_lockstep(executor)
         else:
             self.wakeup.hold(self.node, self.p['cpu_dma_latency'])
+            tighten_timer_slack()   # the loop's ticks are timed waits of this thread
+            self.rt.start(start_mono, int(round(1e9 / self.rate)))
             try:
                 self._spin_realtime(executor, start_mono)
             finally:
@@ -643,6 +648,7 @@ class PlantNode:
             next_tick += period_ns
             if now - next_tick > 10 * period_ns:
                 next_tick = now + period_ns  # overrun: do not try to catch up in a burst
+                self.rt.overruns += 1        # every later sample is that much later than t0 + k T
 
     def _command_to_apply(self, now: int) -> np.ndarray:
         """The held command, unless it is too old or the watchdog has tripped (then zero)."""
