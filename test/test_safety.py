@@ -220,9 +220,18 @@ def test_divergence_stops_the_run_with_zero_actuation(tmp_path, ros_domain):
 
 
 # ------------------------------------------------------------------ peers
-def test_two_live_controllers_end_the_run_naming_both(tmp_path, ros_domain):
-    cfg = build_run_config('pd', 'sine', duration=120.0)
-    graph, plant, lines, args = start_graph(cfg, tmp_path, ros_domain, _lockstep(tmp_path))
+@pytest.mark.parametrize('mode', ['lockstep', 'realtime'])
+def test_two_live_controllers_end_the_run_naming_both(mode, tmp_path, ros_domain):
+    """A second controller_node joins mid-run. Real time looks at discovery after each
+    sample has gone out (so it stays on its tick), and still ends the run."""
+    cfg = build_run_config('pd', 'sine', duration=120.0, mode=mode)
+    extra = _lockstep(tmp_path)
+    if mode == 'realtime':
+        extra = {'controller_node': {'qos_depth': 10000},
+                 'disturbance_node': {'trigger': 'timer', 'qos_depth': 10000},
+                 'plant_node': {'wait_for_recorder': True, 'progress_interval': 0.1, 'qos_depth': 10000},
+                 'recorder_node': {'output': str(tmp_path / 'bag'), 'qos_depth': 10000}}
+    graph, plant, lines, args = start_graph(cfg, tmp_path, ros_domain, extra)
     try:
         wait_progress(lines, 200)
         graph.start('controller_node', args, 'controller_node_2')  # the same node name

@@ -582,10 +582,18 @@ class PlantNode:
             executor.spin_once(0.05)
 
     def _check_peers(self) -> bool:
+        self._take_released()
+        return self._poll_peers()
+
+    def _take_released(self) -> None:
         for raw, info in self.act.released():
             self._on_actuator(raw, info)
         for raw, info in self.dist.released():
             self._on_disturbance(raw, info)
+
+    def _poll_peers(self) -> bool:
+        """Discovery looked at now and then (0.1 ms and more): False when two publishers claim
+        to be one peer (the run has then ended)."""
         for inp in (self.act, self.dist):
             inp.poll()
             if inp.conflict:
@@ -626,7 +634,8 @@ class PlantNode:
                 if remaining <= 0:
                     break
                 executor.spin_once(remaining / 1e9)
-            if self.done or not self._check_peers():
+            self._take_released()
+            if self.done:
                 break
             now = time.monotonic_ns()
             self.rt.tick(self.k)
@@ -635,16 +644,17 @@ class PlantNode:
             if h is None:
                 self.h_missing += 1
                 h = self.h_hold
-            self.h_hold = h
-            for stale in [j for j in self.h_values if j < self.k]:
-                del self.h_values[stale]
+            self.h_hold = h   # (no older h is kept: one for a sample gone is refused as late)
             if not self._advance(v_a, h):
                 return
             if self.n_steps is not None and self.k >= self.n_steps:
                 self._finish('done')
                 return
-            self._report_progress()
             self._publish_sample()
+            # What can wait comes after the sample: it goes out as close to its tick as it can.
+            self._report_progress()
+            if not self._poll_peers():
+                break
             next_tick += period_ns
             if now - next_tick > 10 * period_ns:
                 next_tick = now + period_ns  # overrun: do not try to catch up in a burst
