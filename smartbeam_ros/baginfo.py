@@ -139,7 +139,8 @@ def run_facts(path: str, facts: dict) -> tuple[dict | None, str | None, list[Pro
         'complete': run.complete, 'problems': list(run.problems),
         'events': run.events,
         'realtime': {k: rt.get(k) for k in ('deadline_misses', 'deadline_miss_fraction', 'latency_us_p50',
-                                            'latency_us_p99', 'latency_us_max', 'watchdog_trips')
+                                            'latency_us_p99', 'latency_us_max', 'watchdog_trips',
+                                            'publish_late_us_p50', 'publish_late_us_p99', 'overruns')
                      if k in rt} or None,
     }
     return out, None, problems
@@ -251,7 +252,10 @@ def format_text(info: dict) -> str:
         if rt:
             lines.append(f'{"Real time:":<{w}}{rt.get("deadline_misses")} deadline misses '
                          f'({100 * (rt.get("deadline_miss_fraction") or 0):.2f} %), latency p99 '
-                         f'{rt.get("latency_us_p99", float("nan")):.0f} us')
+                         f'{rt.get("latency_us_p99", float("nan")):.0f} us'
+                         + (f', samples published {rt["publish_late_us_p99"]:.0f} us after their '
+                            'time (p99)' if rt.get('publish_late_us_p99') is not None else '')
+                         + (f', {rt["overruns"]} overruns' if rt.get('overruns') else ''))
         events = r.get('events') or []
         lines.append(f'{"Events:":<{w}}' + ('none' if not events else f'{len(events)}'))
         for e in events:

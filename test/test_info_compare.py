@@ -39,7 +39,7 @@ def known_bag(path: str) -> dict:
                                                'disturbance.sine.amplitude': 0.5}}}
     status = {'state': 'done', 'run': 'rk1', 'steps': 500, 'n_steps': 500, 'mode': 'realtime',
               'realtime': {'deadline_misses': 3, 'deadline_miss_fraction': 0.006, 'latency_us_p99': 812.0,
-                           'steps': 500}}
+                           'steps': 500, 'publish_late_us_p99': 95.4, 'overruns': 2}}
     with BagWriter(path, metadata=cfg, chunk_size=8192) as w:   # small chunks: a cut keeps some
         w.add_topic(topics.MODAL_STATE, topics.FLOAT_ARRAY)
         w.add_topic(topics.ACTUATOR, topics.FLOAT_ARRAY)
@@ -120,6 +120,8 @@ def test_info_text_reads_like_ros2_bag_info(tmp_path, capsys, monkeypatch):
     modal = next(ln for ln in lines if ln.strip().startswith(topics.MODAL_STATE))
     assert ' 500 msgs' in modal and '1000.0 Hz' in modal
     assert 'deadline misses' in out and 'messages of other publishers' in out
+    assert field['Real time'] == ('3 deadline misses (0.60 %), latency p99 812 us, samples published '
+                                  '95 us after their time (p99), 2 overruns')
 
 
 def test_info_of_damaged_foreign_and_missing_bags(tmp_path, capsys):

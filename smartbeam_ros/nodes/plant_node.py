@@ -29,7 +29,8 @@ refused as late; a held command that grows older gives zero), and h(k) as
 tagged (held from the sample before when it is missing, and counted). A
 deadline miss is a sample whose command had not arrived by the next tick;
 each sample's publication is timed against its nominal time (the loop's
-thread waits with a 1 ns timer slack, not the kernel's 50 us). A watchdog zeroes the actuation after ``watchdog_timeout`` without commands.
+thread waits with a 1 ns timer slack, not the kernel's 50 us). A watchdog
+zeroes the actuation after ``watchdog_timeout`` without commands.
 
 Safe state: on divergence (the deflection bound, safety.max_deflection), an
 emergency stop (/beam/emergency_stop, topic or service) and a stop signal,
