@@ -58,15 +58,32 @@ class Proc:
 
     def log_line(self, marker: str) -> str | None:
         """The first line of the process's log that holds ``marker`` from there on, if any."""
+        lines = self.log_lines(marker, first=True)
+        return lines[0] if lines else None
+
+    def log_lines(self, marker: str, first: bool = False) -> list[str]:
+        """Every line of the process's log that holds ``marker``, each from there on."""
+        found = []
         try:
             with open(self.log_path, encoding='utf-8', errors='replace') as f:
                 for line in f:
                     at = line.find(marker)
                     if at >= 0:
-                        return line[at:].strip()
+                        found.append(line[at:].strip())
+                        if first:
+                            break
         except OSError:
             pass
-        return None
+        return found
+
+
+def realtime_not_applied(procs) -> dict[str, list[str]]:
+    """{node: ['realtime: not applied: ...']} for the real-time settings a process was given
+    and could not apply (nodes.common); it stays so for the process's life."""
+    from .node_params import REALTIME_NOT_APPLIED_LOG
+    # (a setting applied per run, cpu_dma_latency, is logged again at every run: once is enough)
+    lines = {p.name: list(dict.fromkeys(p.log_lines(REALTIME_NOT_APPLIED_LOG))) for p in procs}
+    return {name: found for name, found in lines.items() if found}
 
 
 def fifo_dropped(procs) -> dict[str, str]:

@@ -215,11 +215,15 @@ class LiveGraph:
             self._abort()
         result.wall_time_s = time.monotonic() - started
         # A node that gave up SCHED_FIFO runs every later run of the graph without it too: from
-        # the logs of the nodes started here, and from /rosout for nodes started elsewhere.
-        from .graph import fifo_dropped
+        # the logs of the nodes started here, and from /rosout for nodes started elsewhere. One
+        # that never got a real-time setting it was given says so at its start: from the logs.
+        from .graph import fifo_dropped, realtime_not_applied
         dropped = dict(self.client.marked) if self.client is not None else {}
         if self.graph is not None:
             dropped.update(fifo_dropped(self.graph.procs))
+            result.warnings += [f'{node}: {line}' for node, lines
+                                in sorted(realtime_not_applied(self.graph.procs).items())
+                                if node in NODES for line in lines]
         result.warnings += [f'{node}: {line}' for node, line in sorted(dropped.items())
                             if node in NODES]
         result.ok = not result.errors

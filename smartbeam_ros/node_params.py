@@ -35,6 +35,10 @@ TEARDOWN_SIGNAL = signal.SIGALRM
 # How a node's log says it gave up SCHED_FIFO after a runaway thread (nodes.common); the
 # launcher reports such a line as a warning of the run.
 FIFO_DROPPED_LOG = 'realtime: SCHED_FIFO dropped'
+# How a node's log says the real-time setting it was given could not be applied (SCHED_FIFO
+# without CAP_SYS_NICE, cpu_dma_latency without write access): a warning of the run too, since
+# its timing numbers were then taken without it.
+REALTIME_NOT_APPLIED_LOG = 'realtime: not applied'
 # A controller or disturbance with wait_for_recorder waits at most this long, before its first
 # sample of a run, for its readers to match (less than the plant's default step_timeout, so a
 # reader that never matches shows as missing samples in the bag, not as a silent peer).

@@ -198,3 +198,53 @@ def test_smartbeam_up_and_run_attach(tmp_path, ros_domain):
     assert up.returncode == 0, up.stderr.read()
     for i, controller in enumerate(('pd', 'psmc_aac')):
         assert_bag_equals_oracle(tmp_path / f'r{i}', cfg_for(controller, 'impulse', duration=0.3))
+
+
+_NO_NICE_SESSION = """
+import json, sys
+from smartbeam_ros.livegraph import LiveGraph
+from smartbeam_ros.runconfig import build_run_config
+cfg = build_run_config('pd', 'impulse', duration=0.2)
+with LiveGraph(int(sys.argv[1])) as live:
+    live.start(cfg)
+    for i in range(2):
+        r = live.run(cfg, sys.argv[2] + f'/run{i}')
+        print(json.dumps({'ok': r.ok, 'errors': r.errors, 'warnings': r.warnings}), flush=True)
+"""
+
+
+def test_every_run_of_a_graph_that_stays_up_names_the_nodes_that_never_got_sched_fifo(
+        tmp_path, ros_domain):
+    """Plant and controller are given SCHED_FIFO in lockstep too. With CAP_SYS_NICE dropped
+    from the session's process tree (setpriv), each run of the graph that stays up says which
+    of them runs without it, for as long as they live."""
+    import shutil
+    setpriv = shutil.which('setpriv')
+    assert setpriv, 'setpriv (util-linux) is needed to drop CAP_SYS_NICE'
+    p = subprocess.run([setpriv, '--bounding-set', '-sys_nice', '--inh-caps', '-sys_nice',
+                        sys.executable, '-c', _NO_NICE_SESSION, str(ros_domain), str(tmp_path)],
+                       capture_output=True, text=True, timeout=300)
+    runs = [json.loads(line) for line in p.stdout.splitlines() if line.startswith('{')]
+    assert p.returncode == 0 and len(runs) == 2, (p.stdout[-1000:], p.stderr[-2000:])
+    for r in runs:
+        assert r['ok'], r
+        named = sorted(w.split(':', 1)[0] for w in r['warnings']
+                       if 'realtime: not applied: realtime_priority 20 (PermissionError' in w)
+        assert named == ['controller_node', 'plant_node'], r['warnings']
+
+
+def test_a_setting_not_applied_at_every_run_is_named_once_per_node(tmp_path):
+    """cpu_dma_latency is requested at each real-time run: a graph that stays up logs its
+    refusal once per run, and a run's warnings name it once (from the log, as written)."""
+    from smartbeam_ros.graph import Proc, realtime_not_applied
+    line = ('[WARN] [1798083000.1] [plant_node]: realtime: not applied: cpu_dma_latency 0 '
+            '(PermissionError: needs write access to /dev/cpu_dma_latency); CPUs may idle deeply')
+    fifo = ('[WARN] [1798083000.0] [plant_node]: realtime: not applied: realtime_priority 20 '
+            '(PermissionError: needs CAP_SYS_NICE); running with normal scheduling')
+    (tmp_path / 'plant_node.log').write_text('\n'.join([fifo, line, '[INFO] run 1 complete',
+                                                        line.replace('000.1', '009.7')]) + '\n')
+    (tmp_path / 'recorder_node.log').write_text('[INFO] all recorded topics connected\n')
+    procs = [Proc('plant_node', None, str(tmp_path / 'plant_node.log')),
+             Proc('recorder_node', None, str(tmp_path / 'recorder_node.log'))]
+    assert realtime_not_applied(procs) == {'plant_node': [fifo[fifo.index('realtime:'):],
+                                                          line[line.index('realtime:'):]]}

@@ -328,7 +328,7 @@ def test_the_cpu_wakeup_latency_request_is_the_kernels_while_held_and_gone_after
         request.release()
         assert kernel_value() == before
     else:
-        assert 'cpu_dma_latency 0 not applied' in node.logger.warnings[0]
+        assert 'realtime: not applied: cpu_dma_latency 0' in node.logger.warnings[0]
     assert request.hold(node, -1) is False   # -1: the system is left as it is
     assert kernel_value() == before
     request.PATH = '/proc/self'              # a path nobody can write a request to

@@ -267,6 +267,31 @@ def test_a_plant_stopped_mid_run_reports_the_overrun_and_how_late_its_samples_ca
     assert mid - 50 <= rt['publish_late_us_p50'] <= mid + 250, (rt, mid)
 
 
+def test_a_realtime_run_without_cap_sys_nice_names_each_node_that_ran_without_sched_fifo(
+        tmp_path, ros_domain):
+    """`smartbeam run --mode realtime` asks plant, controller and disturbance for SCHED_FIFO.
+    With CAP_SYS_NICE dropped from the whole process tree (setpriv; an unprivileged user has
+    none either) the run is still complete, and its report says which node ran without it:
+    its numbers were taken under normal scheduling (before, only the node logs said so)."""
+    import shutil
+    setpriv = shutil.which('setpriv')
+    assert setpriv, 'setpriv (util-linux) is needed to drop CAP_SYS_NICE'
+    out = tmp_path / 'bag'
+    p = subprocess.run([setpriv, '--bounding-set', '-sys_nice', '--inh-caps', '-sys_nice',
+                        sys.executable, '-m', 'smartbeam_ros.cli', 'run', '--controller', 'pd',
+                        '--disturbance', 'sine', '--duration', '1', '--mode', 'realtime',
+                        '--out', str(out), '--json', '--domain-id', str(ros_domain)],
+                       capture_output=True, text=True, timeout=180)
+    report = json.loads(p.stdout)
+    assert p.returncode == 0 and report['ok'] and report['complete'] is True, (p.stderr[-1500:], report)
+    ran_without = sorted(w.split(':', 1)[0] for w in report['warnings']
+                         if 'realtime: not applied: realtime_priority 20 (PermissionError: needs '
+                            'CAP_SYS_NICE); running with normal scheduling' in w)
+    assert ran_without == ['controller_node', 'disturbance_node', 'plant_node'], report['warnings']
+    assert report['realtime']['timer_slack_ns'] == 1   # normal scheduling: the plant's own 1 ns
+    assert 'smartbeam run: warning: plant_node: realtime: not applied' in p.stderr
+
+
 # ------------------------------------------------------------------ one time base
 def test_realtime_impulse_matches_lockstep(tmp_path, ros_domain):
     """t = 0 of the disturbance is the plant's sample 0 in real time too: the impulse run's

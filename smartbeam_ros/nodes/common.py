@@ -22,7 +22,7 @@ from contextlib import ExitStack, contextmanager
 from typing import Any, Callable, Mapping
 
 from ..locations import ensure_ament_prefix
-from ..node_params import FIFO_DROPPED_LOG, TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL
+from ..node_params import FIFO_DROPPED_LOG, REALTIME_NOT_APPLIED_LOG, TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL
 from ..params import ConfigError, ParamSpec
 
 # rclpy imports are deferred to functions so `--help` stays fast and ROS-free.
@@ -79,8 +79,9 @@ def apply_realtime_priority(node, priority: int) -> bool:
             os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError, AttributeError, ValueError) as exc:
         _to_normal_scheduling()
-        node.get_logger().warning(f'realtime_priority {priority} not applied ({exc.__class__.__name__}: '
-                                  f'needs CAP_SYS_NICE); running with normal scheduling')
+        node.get_logger().warning(f'{REALTIME_NOT_APPLIED_LOG}: realtime_priority {priority} '
+                                  f'({exc.__class__.__name__}: needs CAP_SYS_NICE); running with '
+                                  'normal scheduling')
         return False
     node.get_logger().info(f'running under SCHED_FIFO priority {priority}')
     return True
@@ -159,8 +160,9 @@ class CpuWakeupLatency:
             f = open(self.PATH, 'wb', buffering=0)
             f.write(struct.pack('i', int(us)))
         except OSError as exc:
-            node.get_logger().warning(f'cpu_dma_latency {us} not applied ({exc.__class__.__name__}: '
-                                      f'needs write access to {self.PATH}); CPUs may idle deeply')
+            node.get_logger().warning(f'{REALTIME_NOT_APPLIED_LOG}: cpu_dma_latency {us} '
+                                      f'({exc.__class__.__name__}: needs write access to '
+                                      f'{self.PATH}); CPUs may idle deeply')
             return False
         self._file = f
         return True
