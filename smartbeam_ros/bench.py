@@ -573,6 +573,16 @@ def incomplete_runs(r: dict) -> list[str]:
     return out
 
 
+def scheduling_warnings(r: dict) -> list[str]:
+    """The graph runs' warnings that their nodes ran without the real-time scheduling they were
+    given (never applied, or dropped), each once: the numbers were taken without it."""
+    from .node_params import FIFO_DROPPED_LOG, REALTIME_NOT_APPLIED_LOG
+    rows = [r['lockstep'], *r['realtime']]
+    found = [w for row in rows for w in row.get('warnings') or []
+             if REALTIME_NOT_APPLIED_LOG in w or FIFO_DROPPED_LOG in w]
+    return list(dict.fromkeys(found))
+
+
 def format_results(r: dict) -> str:
     lines = []
     b = r.get('batch')
@@ -660,6 +670,8 @@ def format_results(r: dict) -> str:
                      + ('' if st['ok'] else f" - FAILED: {st.get('error')}"))
     for name, ok in r['targets'].items():
         lines.append(f"target {name}: {'met' if ok else 'MISSED'}")
+    for warning in scheduling_warnings(r):
+        lines.append(f'measured without its real-time setting: {warning}')
     if r.get('incomplete'):
         lines.append('NOT COMPLETE (their numbers are not measurements): ' + ', '.join(r['incomplete']))
     return '\n'.join(lines)

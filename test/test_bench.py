@@ -111,3 +111,18 @@ def test_the_baseline_is_the_fastest_ping_pong_round_with_every_round_beside_it(
     assert rounds[1].get('rounds_per_s') is None   # the rounds themselves untouched
     text = bench.format_results(dict(results(), ping_pong=best))
     assert 'fastest of rounds at 1511, 2556, 2400' in text
+
+
+def test_numbers_taken_without_the_real_time_scheduling_asked_for_say_so():
+    """A node that could not get SCHED_FIFO (no CAP_SYS_NICE), or dropped it, makes the
+    graph rows' numbers ones taken without it: the report says which, once each."""
+    fifo = ('plant_node: realtime: not applied: realtime_priority 20 (PermissionError: needs '
+            'CAP_SYS_NICE); running with normal scheduling')
+    dropped = 'controller_node: realtime: SCHED_FIFO dropped: a thread ran 0.5 s without blocking'
+    r = results(lockstep__warnings=[fifo], realtime__0__warnings=[fifo, dropped, 'real time: 3 watchdog trips'],
+                realtime__1__warnings=[fifo])
+    text = bench.format_results(r).splitlines()
+    said = [line for line in text if line.startswith('measured without its real-time setting: ')]
+    assert said == [f'measured without its real-time setting: {fifo}',
+                    f'measured without its real-time setting: {dropped}']
+    assert not any('measured without' in line for line in bench.format_results(results()).splitlines())
