@@ -352,7 +352,7 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     plant's step_timeout + 5 s of the last step, in real time within its
     duration + start_timeout + 5 s (after the processes have started).
     """
-    from .graph import Graph, fifo_dropped, realtime_not_applied, ros_env
+    from .graph import Graph, ros_env, scheduling_findings
     from .topics import new_run_id
     if cfg.duration <= 0:
         raise ConfigError(f'duration {cfg.duration!r} is invalid; allowed: > 0 s for a recorded run')
@@ -484,9 +484,8 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     if result.plant_stats:
         result.steps = result.plant_stats.get('steps', result.steps)
         result.realtime = result.plant_stats.get('realtime')
-    result.warnings += [f'{node}: {line}' for node, lines in realtime_not_applied(graph.procs).items()
+    result.warnings += [f'{node}: {line}' for node, lines in scheduling_findings(graph.procs).items()
                         for line in lines]
-    result.warnings += [f'{node}: {line}' for node, line in fifo_dropped(graph.procs).items()]
     for p in graph.procs:
         code = p.popen.returncode
         if code == 0:

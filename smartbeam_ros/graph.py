@@ -56,42 +56,31 @@ class Proc:
             return ''
         return ' | '.join(text[-n:])
 
-    def log_line(self, marker: str) -> str | None:
-        """The first line of the process's log that holds ``marker`` from there on, if any."""
-        lines = self.log_lines(marker, first=True)
-        return lines[0] if lines else None
-
-    def log_lines(self, marker: str, first: bool = False) -> list[str]:
-        """Every line of the process's log that holds ``marker``, each from there on."""
+    def log_lines(self, *markers: str) -> list[str]:
+        """Every line of the process's log that holds one of ``markers``, each from there on."""
         found = []
         try:
             with open(self.log_path, encoding='utf-8', errors='replace') as f:
                 for line in f:
-                    at = line.find(marker)
-                    if at >= 0:
-                        found.append(line[at:].strip())
-                        if first:
+                    for marker in markers:
+                        at = line.find(marker)
+                        if at >= 0:
+                            found.append(line[at:].strip())
                             break
         except OSError:
             pass
         return found
 
 
-def realtime_not_applied(procs) -> dict[str, list[str]]:
-    """{node: ['realtime: not applied: ...']} for the real-time settings a process was given
-    and could not apply (nodes.common); it stays so for the process's life."""
-    from .node_params import REALTIME_NOT_APPLIED_LOG
-    # (a setting applied per run, cpu_dma_latency, is logged again at every run: once is enough)
-    lines = {p.name: list(dict.fromkeys(p.log_lines(REALTIME_NOT_APPLIED_LOG))) for p in procs}
+def scheduling_findings(procs) -> dict[str, list[str]]:
+    """{node: lines} of each process whose log says it runs without the real-time scheduling it
+    was given: a setting it could not apply, or SCHED_FIFO given up after a runaway thread
+    (nodes.common). Either stays so for the process's life. Each line once (cpu_dma_latency
+    is requested, and refused, at every run of a graph that stays up)."""
+    from .node_params import FIFO_DROPPED_LOG, REALTIME_NOT_APPLIED_LOG
+    lines = {p.name: list(dict.fromkeys(p.log_lines(REALTIME_NOT_APPLIED_LOG, FIFO_DROPPED_LOG)))
+             for p in procs}
     return {name: found for name, found in lines.items() if found}
-
-
-def fifo_dropped(procs) -> dict[str, str]:
-    """{node: 'realtime: SCHED_FIFO dropped: ...'} for each process whose log says it gave up
-    real-time scheduling (nodes.common: a runaway thread); it stays so for the process's life."""
-    from .node_params import FIFO_DROPPED_LOG
-    lines = {p.name: p.log_line(FIFO_DROPPED_LOG) for p in procs}
-    return {name: line for name, line in lines.items() if line}
 
 
 class Graph:

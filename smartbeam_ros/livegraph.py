@@ -217,15 +217,13 @@ class LiveGraph:
         # A node that gave up SCHED_FIFO runs every later run of the graph without it too: from
         # the logs of the nodes started here, and from /rosout for nodes started elsewhere. One
         # that never got a real-time setting it was given says so at its start: from the logs.
-        from .graph import fifo_dropped, realtime_not_applied
-        dropped = dict(self.client.marked) if self.client is not None else {}
-        if self.graph is not None:
-            dropped.update(fifo_dropped(self.graph.procs))
-            result.warnings += [f'{node}: {line}' for node, lines
-                                in sorted(realtime_not_applied(self.graph.procs).items())
-                                if node in NODES for line in lines]
-        result.warnings += [f'{node}: {line}' for node, line in sorted(dropped.items())
-                            if node in NODES]
+        from .graph import scheduling_findings
+        found = scheduling_findings(self.graph.procs) if self.graph is not None else {}
+        for node, line in (self.client.marked if self.client is not None else {}).items():
+            if line not in found.setdefault(node, []):
+                found[node].append(line)
+        result.warnings += [f'{node}: {line}' for node, lines in sorted(found.items())
+                            if node in NODES for line in lines]
         result.ok = not result.errors
         if result.ok:
             t0 = time.monotonic()

@@ -236,7 +236,7 @@ def test_every_run_of_a_graph_that_stays_up_names_the_nodes_that_never_got_sched
 def test_a_setting_not_applied_at_every_run_is_named_once_per_node(tmp_path):
     """cpu_dma_latency is requested at each real-time run: a graph that stays up logs its
     refusal once per run, and a run's warnings name it once (from the log, as written)."""
-    from smartbeam_ros.graph import Proc, realtime_not_applied
+    from smartbeam_ros.graph import Proc, scheduling_findings
     line = ('[WARN] [1798083000.1] [plant_node]: realtime: not applied: cpu_dma_latency 0 '
             '(PermissionError: needs write access to /dev/cpu_dma_latency); CPUs may idle deeply')
     fifo = ('[WARN] [1798083000.0] [plant_node]: realtime: not applied: realtime_priority 20 '
@@ -246,5 +246,5 @@ def test_a_setting_not_applied_at_every_run_is_named_once_per_node(tmp_path):
     (tmp_path / 'recorder_node.log').write_text('[INFO] all recorded topics connected\n')
     procs = [Proc('plant_node', None, str(tmp_path / 'plant_node.log')),
              Proc('recorder_node', None, str(tmp_path / 'recorder_node.log'))]
-    assert realtime_not_applied(procs) == {'plant_node': [fifo[fifo.index('realtime:'):],
+    assert scheduling_findings(procs) == {'plant_node': [fifo[fifo.index('realtime:'):],
                                                           line[line.index('realtime:'):]]}

@@ -115,11 +115,10 @@ def _prctl(option: int, value: int = 0) -> int:
         return -1   # no prctl (not Linux)
 
 
-def tighten_timer_slack() -> int | None:
-    """The calling thread's timer slack to 1 ns; returns timer_slack_ns() afterwards."""
+def tighten_timer_slack() -> None:
+    """The calling thread's timer slack to 1 ns (timer_slack_ns() says what the kernel made of it)."""
     _TIGHT_SLACK[:] = [True]
     _prctl(_PR_SET_TIMERSLACK, 1)
-    return timer_slack_ns()
 
 
 def timer_slack_ns() -> int | None:
