@@ -151,8 +151,8 @@ class LiveGraph:
             from .rosclient import GraphClient
             self.client = GraphClient('smartbeam_session', self.domain_id)
             self.client.watch_status()
-            from .node_params import FIFO_DROPPED_LOG
-            self.client.watch_log(FIFO_DROPPED_LOG)
+            from .node_params import FIFO_DROPPED_LOG, REALTIME_NOT_APPLIED_LOG
+            self.client.watch_log(FIFO_DROPPED_LOG, REALTIME_NOT_APPLIED_LOG)
 
     def stop(self) -> None:
         from .experiment import _stop_in_order
@@ -208,20 +208,24 @@ class LiveGraph:
         run_id = new_run_id()
         result = ExperimentResult(config=cfg, execution='graph', bag=out_dir, run_id=run_id)
         started = time.monotonic()
+        if self.client is not None:
+            self.client.marked.clear()   # the nodes say it again at the run's start
         try:
             self._run(cfg, out_dir, run_id, result, progress)
         except KeyboardInterrupt:
             result.errors.append('interrupted')
             self._abort()
         result.wall_time_s = time.monotonic() - started
-        # A node that gave up SCHED_FIFO runs every later run of the graph without it too: from
-        # the logs of the nodes started here, and from /rosout for nodes started elsewhere. One
-        # that never got a real-time setting it was given says so at its start: from the logs.
+        # A node that runs without the real-time scheduling it was given (never applied, or
+        # SCHED_FIFO given up) runs every later run of the graph without it too: from the logs
+        # of the nodes started here, and from /rosout for nodes started elsewhere (each node
+        # says it again at every run's start: nodes.common.remind_scheduling).
         from .graph import scheduling_findings
         found = scheduling_findings(self.graph.procs) if self.graph is not None else {}
-        for node, line in (self.client.marked if self.client is not None else {}).items():
-            if line not in found.setdefault(node, []):
-                found[node].append(line)
+        for node, lines in (self.client.marked if self.client is not None else {}).items():
+            for line in lines:
+                if line not in found.setdefault(node, []):
+                    found[node].append(line)
         result.warnings += [f'{node}: {line}' for node, lines in sorted(found.items())
                             if node in NODES for line in lines]
         result.ok = not result.errors

@@ -42,7 +42,7 @@ class GraphClient:
         self.statuses: list[dict] = []
         self.recorder_statuses: list[str] = []
         self._log_sub = None
-        self.marked: dict[str, str] = {}   # node -> its first /rosout line holding the marker
+        self.marked: dict[str, list[str]] = {}   # node -> its /rosout lines holding a marker
 
     def close(self) -> None:
         try:
@@ -252,16 +252,21 @@ class GraphClient:
                 String, RECORDER_STATUS, lambda msg: self.recorder_statuses.append(msg.data),
                 latched_qos())
 
-    def watch_log(self, marker: str) -> None:
-        """Collect in ``marked`` the first line holding ``marker`` that each node logs on
-        /rosout (rcl's own log topic; its QoS keeps a node's last 10 s for a late reader)."""
+    def watch_log(self, *markers: str) -> None:
+        """Collect in ``marked`` each distinct line holding one of ``markers`` (from the marker
+        on) that a node logs on /rosout (rcl's own log topic; its QoS keeps a node's last 10 s
+        for a late reader)."""
         from rcl_interfaces.msg import Log
         from rclpy.qos import qos_profile_rosout_default
 
         def on_log(msg) -> None:
-            at = msg.msg.find(marker)
-            if at >= 0:
-                self.marked.setdefault(msg.name.lstrip('/'), msg.msg[at:].strip())
+            for marker in markers:
+                at = msg.msg.find(marker)
+                if at >= 0:
+                    lines = self.marked.setdefault(msg.name.lstrip('/'), [])
+                    if msg.msg[at:].strip() not in lines:
+                        lines.append(msg.msg[at:].strip())
+                    return
         if self._log_sub is None:
             self._log_sub = self.node.create_subscription(Log, '/rosout', on_log,
                                                           qos_profile_rosout_default)

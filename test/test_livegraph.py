@@ -233,6 +233,41 @@ def test_every_run_of_a_graph_that_stays_up_names_the_nodes_that_never_got_sched
         assert named == ['controller_node', 'plant_node'], r['warnings']
 
 
+def test_an_attached_run_names_the_nodes_without_sched_fifo_long_after_their_start(
+        tmp_path, ros_domain):
+    """`smartbeam up` without CAP_SYS_NICE (setpriv), attached to from another process once
+    the nodes' start-up lines have left /rosout (it keeps a node's last 10 s): each run still
+    names plant and controller, from what they log again at every run's start."""
+    import shutil
+    import time
+    setpriv = shutil.which('setpriv')
+    assert setpriv, 'setpriv (util-linux) is needed to drop CAP_SYS_NICE'
+    env = dict(os.environ, ROS_DOMAIN_ID=str(ros_domain))
+    cli = [sys.executable, '-m', 'smartbeam_ros.cli']
+    files = ['--params-file', BASE[0], '--params-file', BASE[1]]
+    up = subprocess.Popen([setpriv, '--bounding-set', '-sys_nice', '--inh-caps', '-sys_nice']
+                          + cli + ['up'] + files, env=env, stdout=subprocess.PIPE,
+                          stderr=subprocess.PIPE, text=True)
+    try:
+        assert 'graph up' in up.stdout.readline()
+        time.sleep(11.0)
+        for i in range(2):
+            p = subprocess.run(cli + ['run', '--attach', '--out', str(tmp_path / f'r{i}'), '--json',
+                                      '--controller', 'pd', '--disturbance', 'impulse',
+                                      '--duration', '0.2'] + files,
+                               env=env, capture_output=True, text=True, timeout=180)
+            assert p.returncode == 0, p.stderr
+            report = json.loads(p.stdout)
+            assert report['ok'] and report['complete'] is True, report
+            named = sorted(w.split(':', 1)[0] for w in report['warnings']
+                           if 'realtime: not applied: realtime_priority 20 (PermissionError' in w)
+            assert named == ['controller_node', 'plant_node'], report['warnings']
+    finally:
+        up.send_signal(signal.SIGTERM)
+        up.wait(timeout=60)
+    assert up.returncode == 0, up.stderr.read()
+
+
 def test_a_setting_not_applied_at_every_run_is_named_once_per_node(tmp_path):
     """cpu_dma_latency is requested at each real-time run: a graph that stays up logs its
     refusal once per run, and a run's warnings name it once (from the log, as written)."""

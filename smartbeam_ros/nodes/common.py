@@ -63,6 +63,7 @@ def steady_clock():
 RT_RUNAWAY_SOFT_US = 500_000
 RT_RUNAWAY_HARD_US = 3_000_000
 FIFO_DROPPED: list[str] = []      # why SCHED_FIFO was given up during this process's life
+NOT_APPLIED: list[str] = []       # the realtime_priority this process was given and never got
 
 
 def apply_realtime_priority(node, priority: int) -> bool:
@@ -79,9 +80,10 @@ def apply_realtime_priority(node, priority: int) -> bool:
             os.sched_setscheduler(int(tid), os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError, AttributeError, ValueError) as exc:
         _to_normal_scheduling()
-        node.get_logger().warning(f'{REALTIME_NOT_APPLIED_LOG}: realtime_priority {priority} '
-                                  f'({exc.__class__.__name__}: needs CAP_SYS_NICE); running with '
-                                  'normal scheduling')
+        NOT_APPLIED[:] = [f'{REALTIME_NOT_APPLIED_LOG}: realtime_priority {priority} '
+                          f'({exc.__class__.__name__}: needs CAP_SYS_NICE); running with normal '
+                          'scheduling']
+        node.get_logger().warning(NOT_APPLIED[0])
         return False
     node.get_logger().info(f'running under SCHED_FIFO priority {priority}')
     return True
@@ -139,6 +141,17 @@ def _drop_fifo(node) -> None:
             node.get_logger().error(f'{FIFO_DROPPED_LOG}: {reason}')
         except Exception:
             pass   # the node is being destroyed: the reason stays in FIFO_DROPPED
+
+
+def remind_scheduling(node) -> None:
+    """At the start of each run: log again, word for word, that this process runs without the
+    SCHED_FIFO it was given (never applied, or dropped). A session attached to a graph that
+    stays up reads it from /rosout, which keeps only a node's last 10 s for a late reader:
+    the line of the node's start is gone by then."""
+    for line in NOT_APPLIED:
+        node.get_logger().warning(line)
+    if FIFO_DROPPED:
+        node.get_logger().error(f'{FIFO_DROPPED_LOG}: {FIFO_DROPPED[0]}')
 
 
 class CpuWakeupLatency:

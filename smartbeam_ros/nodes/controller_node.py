@@ -36,7 +36,7 @@ from ..node_params import CONTROLLER_NODE, MATCH_WAIT_S, node_table
 from ..params import ConfigError
 from ..qos import data_qos, events_qos
 from ..steps import Refused
-from .common import FastSpinner, apply_realtime_priority, run_node
+from .common import FastSpinner, apply_realtime_priority, remind_scheduling, run_node
 from .estop import EmergencyStop
 from .parameters import install_validator, make_node
 from .tagged import Held, TaggedInput, TaggedPublisher, wait_for_readers
@@ -168,6 +168,7 @@ class ControllerNode:
             return
         v_s, k, run = self.pending
         self.pending = None
+        first_of_run = self.last is None or self.last[1] != run
         if self.last is not None and self.last[1] != run:
             self._new_run(run)
         if self.stopped:
@@ -193,6 +194,8 @@ class ControllerNode:
         self.diag_pub.publish(self.controller.last_diagnostics_array.ravel(), k, run)
         self.last = (k, run)
         self.steps += 1
+        if first_of_run:
+            remind_scheduling(self.node)   # after the answer: not on the sample's path
         if self.announce:
             msg = self._String()
             msg.data = topics.parameter_change_message(CONTROLLER_NODE, run, k, self.announce)

@@ -36,7 +36,7 @@ from ..node_params import DISTURBANCE_NODE, MATCH_WAIT_S, node_table
 from ..qos import data_qos, events_qos, latched_qos
 from ..simulation import sample_time_ns
 from ..steps import PeerFilter
-from .common import FastSpinner, apply_realtime_priority, run_node, running
+from .common import FastSpinner, apply_realtime_priority, remind_scheduling, run_node, running
 from .parameters import install_validator, make_node
 from .tagged import Drops, TaggedPublisher, wait_for_readers
 
@@ -102,6 +102,7 @@ class DisturbanceNode:
                 wait_for_readers(self.node, [(self.pub, 2 + live)], MATCH_WAIT_S)
             self.run = status
             self._k_next = 0
+            remind_scheduling(self.node)
             # A plant that does not list its holds has none this node could stop short of.
             self._holds = sorted(int(k) for k in status.get('hold_before') or () if int(k) > 0)
             early, self._early = self._early, []

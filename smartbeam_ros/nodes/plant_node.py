@@ -51,8 +51,8 @@ from ..params import ConfigError
 from ..qos import data_qos, latched_qos, realtime_depth
 from ..simulation import DiscretePlant, sample_time_ns
 from ..steps import LockstepInput, RealtimeLoopStats, Refused, StepError
-from .common import (STOP_REASON, CpuWakeupLatency, FastSpinner, apply_realtime_priority, run_node,
-                     running, tighten_timer_slack, timer_slack_ns)
+from .common import (STOP_REASON, CpuWakeupLatency, FastSpinner, apply_realtime_priority,
+                     remind_scheduling, run_node, running, tighten_timer_slack, timer_slack_ns)
 from .estop import EmergencyStop
 from .parameters import install_validator, make_node
 from .tagged import Held, TaggedInput, TaggedPublisher, publish_reliably, wait_for_readers
@@ -561,6 +561,7 @@ class PlantNode:
                                   sensors=self.Ns, actuators=self.Na,
                                   # a disturbance sending ahead stops short of these
                                   hold_before=sorted(self.holds))
+        remind_scheduling(self.node)
         self._status('running', **self._running_body)
         self._loop_started = time.monotonic()
         self.node.get_logger().info(f'graph connected; run {self.run}: {self.p["mode"]} at {self.rate:g} Hz'
