@@ -572,6 +572,11 @@ def oracle_mismatch(cfg: RunConfig, q_recorded) -> str | None:
 
 def analyse(result: ExperimentResult, out: str) -> None:
     """Metrics, completeness and real-time findings of a recorded run into ``result``."""
+    if not os.path.exists(out):
+        # a node failed before the recorder opened the bag: its error says why
+        result.errors.append(f'no bag was written ({out} was never created)')
+        result.ok = False
+        return
     try:
         from .recordings import analyze_bags
         analysis = analyze_bags([out])

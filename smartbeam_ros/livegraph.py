@@ -122,6 +122,7 @@ class LiveGraph:
         self.starts += 4
         self.base = cfg
         self._connect()
+        self._wait_claimed(30.0 + _SLACK_S)
         try:
             self.client.wait_for_all(NODES, 30.0 + _SLACK_S)
         except ConfigError:
@@ -129,6 +130,24 @@ class LiveGraph:
             self.stop()
             raise ConfigError('the graph did not come up: ' + (dead or 'a node did not answer')) from None
         self.start_times.append(time.monotonic() - began)
+
+    def _wait_claimed(self, timeout: float) -> None:
+        """Until each node started here holds its name in the domain (claims): the
+        graph's names answering is no proof, a graph already up on the domain answers to
+        them too. ConfigError naming the nodes that refused to start."""
+        from .claims import claims_possible, holder_pid
+        if not claims_possible():
+            return   # the nodes say so in their logs; the services are all there is to wait on
+        domain = int(self.graph.env.get('ROS_DOMAIN_ID') or 0)
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            dead = self._dead()
+            if dead:
+                self.stop()
+                raise ConfigError(f'the graph did not come up: {dead}')
+            if all(holder_pid(domain, '/' + p.name) == p.popen.pid for p in self.graph.procs):
+                return
+            time.sleep(0.05)
 
     def attach(self, cfg: RunConfig) -> None:
         """Use nodes started elsewhere (smartbeam up, ros2 run); ConfigError naming a missing

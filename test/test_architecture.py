@@ -21,7 +21,7 @@ CORE = {'params', 'model', 'controllers', 'disturbance', 'metrics', 'simulation'
         'analysis', 'plots', 'signals', 'figures', 'comparison', 'batch'}
 # ROS-free support the core and everything above may use.
 ROS_FREE_SUPPORT = {'formatting', 'outputs', 'node_params', 'runconfig', 'locations', 'docs_params',
-                    'steps', 'completeness', 'axes', 'events'}
+                    'steps', 'completeness', 'axes', 'events', 'claims'}
 ROS_PACKAGES = {'rclpy', 'std_msgs', 'rosgraph_msgs', 'rcl_interfaces', 'builtin_interfaces',
                 'lifecycle_msgs', 'rosidl_runtime_py', 'rpyutils', 'ament_index_python', 'mcap',
                 'mcap_ros2'}

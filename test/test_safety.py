@@ -234,7 +234,10 @@ def test_two_live_controllers_end_the_run_naming_both(mode, tmp_path, ros_domain
     graph, plant, lines, args = start_graph(cfg, tmp_path, ros_domain, extra)
     try:
         wait_progress(lines, 200)
-        graph.start('controller_node', args, 'controller_node_2')  # the same node name
+        # The same node name from what stands for another machine: nodes of one machine
+        # refuse a name already claimed in the domain (test_a_second_graph_on_a_domain...).
+        graph.env = dict(graph.env, SMARTBEAM_NODE_LOCKS=str(tmp_path / 'other_machine'))
+        graph.start('controller_node', args, 'controller_node_2')
         plant.popen.wait(timeout=60)
     finally:
         graph.stop()

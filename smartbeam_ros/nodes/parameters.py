@@ -254,6 +254,14 @@ def make_node(name: str, argv, specs: Mapping[str, ParamSpec],
     else:
         from rclpy.node import Node
         node = Node(name, start_parameter_services=False)
+    from ..claims import claim_name
+    try:
+        # before any endpoint a twin's peers could mistake for it
+        claim_name(node.context.get_domain_id(), node.get_fully_qualified_name(),
+                   node.get_logger().warning)
+    except ConfigError:
+        node.destroy_node()
+        raise
     values = declare_specs(node, specs)
     node._smartbeam_parameter_service = parameter_service(node, specs, in_run)
     return node, values
