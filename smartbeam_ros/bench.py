@@ -5,7 +5,10 @@
    the graph's nodes use (``nodes.common.FastSpinner``, key ``ping_pong``:
    what the ratios are taken to) and, beside it, on rclpy's executor
    (``ping_pong_executor``); round trips per second, p50/p99 round-trip time,
-   of the fastest of PING_PONG_ROUNDS alternating rounds per path;
+   of the fastest of PING_PONG_ROUNDS alternating rounds per path; and the wait-set
+   ping-pong again with a third process taking both topics as the recorder takes
+   its own (``ping_pong_recorded``, ``taker_main``): no lockstep with recording
+   can be faster than that on this transport;
 2. lockstep throughput of the full graph with recording (steps/s over the
    stepping loop, start-up excluded), and its ratio to the ping-pong rate;
 3. real-time mode at 1 kHz and 2 kHz: deadline-miss fraction and
@@ -35,7 +38,9 @@ Ratios, not absolute numbers, are what compares across these shared machines;
 """
 from __future__ import annotations
 
+import json
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -76,16 +81,55 @@ def echo_main(path: str = 'executor') -> int:
     return 0
 
 
-def ping_pong(n: int = 5000, env=None, path: str = 'waitset') -> dict:
+def taker_main() -> int:
+    """A third process that takes both ping-pong topics, in batches every 2 ms as the recorder
+    takes its topics, and does nothing else (it writes no bag): any recorder costs the loop at
+    least this much. Prints how many messages it took of each topic when stopped."""
+    import rclpy
+    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+    from .nodes.common import FastSpinner
+    rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
+    stop = []
+    signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
+    node = rclpy.create_node('smartbeam_bench_taker')
+    taken = {PING: 0, PONG: 0}
+    # deep enough for a batch: a reliable writer with keep-last 10 never waits for it
+    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                     history=HistoryPolicy.KEEP_LAST)
+
+    def taker(topic):
+        def take(raw):
+            taken[topic] += 1
+        return take
+    subs = [node.create_subscription(Float64MultiArray, t, taker(t), qos, raw=True)
+            for t in (PING, PONG)]
+    with FastSpinner(node, subs) as spinner:
+        while not stop and rclpy.ok():
+            spinner.spin_once(0.1)
+            time.sleep(0.002)
+    print(json.dumps(taken), flush=True)
+    node.destroy_node()
+    rclpy.try_shutdown()
+    return 0
+
+
+def ping_pong(n: int = 5000, env=None, path: str = 'waitset', taker: bool = False) -> dict:
     """Round trips between two processes, both on ``path`` ('waitset': the wait-set loop the
     graph's nodes use, nodes.common.FastSpinner; 'executor': rclpy's SingleThreadedExecutor
-    through spin_once)."""
+    through spin_once). With ``taker``, a third process takes both topics (taker_main): the
+    most a loop of one round trip a step can do with its messages recorded."""
     import numpy as np
     import rclpy
     from std_msgs.msg import Float64MultiArray
     echo = subprocess.Popen([sys.executable, '-m', 'smartbeam_ros.bench', 'echo', path], env=env,
                             stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, start_new_session=True)
+    third = subprocess.Popen([sys.executable, '-m', 'smartbeam_ros.bench', 'taker'], env=env,
+                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                             stderr=subprocess.DEVNULL, start_new_session=True,
+                             text=True) if taker else None
+    readers = 2 if taker else 1
     spinner = node = None
     try:
         rclpy.init()
@@ -102,8 +146,8 @@ def ping_pong(n: int = 5000, env=None, path: str = 'waitset') -> dict:
             def spin_once(timeout):
                 rclpy.spin_once(node, timeout_sec=timeout)
         deadline = time.monotonic() + 30
-        while (pub.get_subscription_count() < 1 or node.count_publishers(PONG) < 1) \
-                and time.monotonic() < deadline:
+        while (pub.get_subscription_count() < readers or node.count_publishers(PONG) < 1
+               or node.count_subscribers(PONG) < readers) and time.monotonic() < deadline:
             spin_once(0.05)
         msg = Float64MultiArray(data=[1.0, 2.0])
         rtt = np.zeros(n)
@@ -121,8 +165,17 @@ def ping_pong(n: int = 5000, env=None, path: str = 'waitset') -> dict:
             if i >= 0:
                 rtt[i] = (got[-1] - start) / 1e3
         total = (time.perf_counter_ns() - t0) / 1e9
-        return {'path': path, 'round_trips': n, 'round_trips_per_s': n / total,
-                'rtt_us_p50': float(np.percentile(rtt, 50)), 'rtt_us_p99': float(np.percentile(rtt, 99))}
+        row = {'path': path, 'round_trips': n, 'round_trips_per_s': n / total,
+               'rtt_us_p50': float(np.percentile(rtt, 50)), 'rtt_us_p99': float(np.percentile(rtt, 99))}
+        if third is not None:
+            _end(third, 5)
+            out = third.stdout.read().strip().splitlines()
+            taken = json.loads(out[-1]) if out else {}
+            row['taken'] = taken
+            if not (taken.get(PING) and taken.get(PONG)):
+                raise RuntimeError(f'ping-pong ({path}, recorded): the third process took '
+                                   f'{taken or "nothing"}: it was not in the loop')
+        return row
     finally:
         if spinner is not None:
             spinner.destroy()
@@ -130,6 +183,8 @@ def ping_pong(n: int = 5000, env=None, path: str = 'waitset') -> dict:
             node.destroy_node()
         rclpy.try_shutdown()
         _end(echo, 5)
+        if third is not None and third.poll() is None:
+            _end(third, 5)
 
 
 PING_PONG_ROUNDS = 3
@@ -480,17 +535,21 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
     # The baseline is the fastest bare round trip: rounds of both paths alternate, and each
     # path's fastest round counts (one round right after the batched engine's cluster once
     # gave the wait set 1,511 round trips/s, p99 3.9 ms, and a lockstep ratio of 1.08).
-    rounds = {'waitset': [], 'executor': []}
+    rounds = {'waitset': [], 'executor': [], 'recorded': []}
     for _ in range(PING_PONG_ROUNDS):
         for path in rounds:
-            rounds[path].append(ping_pong(pingpong_n, env, path))
+            rounds[path].append(ping_pong(pingpong_n, env, 'waitset', taker=True) if path == 'recorded'
+                                else ping_pong(pingpong_n, env, path))
     results['ping_pong'] = pp = fastest(rounds['waitset'])
     results['ping_pong_executor'] = fastest(rounds['executor'])
+    results['ping_pong_recorded'] = rec = fastest(rounds['recorded'])
+    rec['ratio_to_ping_pong'] = rec['round_trips_per_s'] / pp['round_trips_per_s']
     with tempfile.TemporaryDirectory(prefix='smartbeam_bench_') as work:
         lock = _graph_run('lockstep', 1000.0, lockstep_steps / 1000.0, domain_id, work)
         results['lockstep'] = lock
         if lock.get('steps_per_s'):
             lock['ratio_to_ping_pong'] = lock['steps_per_s'] / pp['round_trips_per_s']
+            lock['ratio_to_recorded_ping_pong'] = lock['steps_per_s'] / rec['round_trips_per_s']
         rt1 = _graph_run('realtime', 1000.0, realtime_s, domain_id, work)
         # The flood's cost, right after the clean run: the same run with a foreign node flooding.
         flooded = _graph_run('realtime', 1000.0, realtime_s, domain_id, work, tag='_flood', flood=True)
@@ -609,9 +668,19 @@ def format_results(r: dict) -> str:
         lines.append(f"ping-pong, 2 processes ({what}): {p['round_trips_per_s']:.0f} round trips/s, "
                      f"rtt p50 {p['rtt_us_p50']:.0f} us, p99 {p['rtt_us_p99']:.0f} us"
                      + (f" (fastest of rounds at {others})" if others else ''))
+    rec = r.get('ping_pong_recorded')
+    if rec:
+        others = ', '.join(f'{v:.0f}' for v in rec.get('rounds_per_s', []))
+        lines.append(f"ping-pong with a third process taking both topics (what any recorder does at "
+                     f"least): {rec['round_trips_per_s']:.0f} round trips/s, "
+                     f"{rec['ratio_to_ping_pong']:.2f} x the baseline: the most a lockstep with "
+                     f"recording can reach on this transport"
+                     + (f" (fastest of rounds at {others})" if others else ''))
     lines.append(
         f"lockstep graph with recording: {lock.get('steps_per_s') or nan:.0f} steps/s "
         f"({lock.get('steps')} steps), ratio to ping-pong {lock.get('ratio_to_ping_pong') or nan:.2f}"
+        + (f", to the recorded ping-pong {lock.get('ratio_to_recorded_ping_pong') or nan:.2f}"
+           if rec else '')
         + ('' if lock.get('ok') else ' - NOT COMPLETE'))
     for rt in r['realtime']:
         lines.append(
@@ -678,6 +747,8 @@ def format_results(r: dict) -> str:
 
 
 if __name__ == '__main__':
+    if len(sys.argv) == 2 and sys.argv[1] == 'taker':
+        sys.exit(taker_main())
     if len(sys.argv) > 1 and sys.argv[1] == 'echo':
         sys.exit(echo_main(sys.argv[2] if len(sys.argv) > 2 else 'executor'))
     if len(sys.argv) == 5 and sys.argv[1] == 'flood':

@@ -126,3 +126,27 @@ def test_numbers_taken_without_the_real_time_scheduling_asked_for_say_so():
     assert said == [f'measured without its real-time setting: {fifo}',
                     f'measured without its real-time setting: {dropped}']
     assert not any('measured without' in line for line in bench.format_results(results()).splitlines())
+
+
+def test_the_recorded_ping_pong_is_the_ceiling_of_a_recorded_lockstep_and_says_so():
+    rec = {'path': 'waitset', 'round_trips_per_s': 2400.0, 'rtt_us_p50': 300.0, 'rtt_us_p99': 800.0,
+           'ratio_to_ping_pong': 0.8, 'rounds_per_s': [2300.0, 2400.0]}
+    r = results(ping_pong_recorded=rec, lockstep__ratio_to_recorded_ping_pong=2600.0 / 2400.0)
+    text = bench.format_results(r).splitlines()
+    assert ('ping-pong with a third process taking both topics (what any recorder does at least): '
+            '2400 round trips/s, 0.80 x the baseline: the most a lockstep with recording can reach '
+            'on this transport (fastest of rounds at 2300, 2400)') in text
+    assert any(line.startswith('lockstep graph with recording: 2600 steps/s') and
+               line.endswith('ratio to ping-pong 0.87, to the recorded ping-pong 1.08') for line in text)
+
+
+def test_the_third_process_of_the_recorded_ping_pong_takes_both_topics(ros_domain):
+    """Its rate is a ceiling only if the third process is really in the loop: it reports what it
+    took of each topic (all but what a keep-last writer dropped before it took a batch)."""
+    from smartbeam_ros.graph import ros_env
+    env = ros_env(ros_domain)
+    row = bench.ping_pong(300, env, 'waitset', taker=True)
+    sent = 300 + 200   # with the warm-up round trips
+    taken = row['taken']
+    assert set(taken) == {bench.PING, bench.PONG}
+    assert all(0.5 * sent <= n <= sent for n in taken.values()), taken
