@@ -10,7 +10,9 @@
    its own (``ping_pong_recorded``, ``taker_main``): no lockstep with recording
    can be faster than that on this transport;
 2. lockstep throughput of the full graph with recording (steps/s over the
-   stepping loop, start-up excluded), and its ratio to the ping-pong rate;
+   stepping loop, start-up excluded), and its ratio to the ping-pong rate; and
+   the CPU each node's process uses per step (``cpu_us_per_step``: the run
+   against a shorter one, ``cpu_per_step``), beside what the CPUs have in a step;
 3. real-time mode at 1 kHz and 2 kHz: deadline-miss fraction and
    p50/p99/max sensor-to-actuator latency, from the plant's own counters,
    and the p99 against the ping-pong's p99; a run that is not complete
@@ -344,7 +346,7 @@ def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str,
     stats = result.plant_stats or {}
     row = {'mode': mode, 'rate_hz': rate, 'duration_s': duration, 'ok': result.ok,
            'errors': result.errors, 'warnings': result.warnings, 'steps': stats.get('steps'),
-           'loop_wall_s': stats.get('loop_wall_s')}
+           'loop_wall_s': stats.get('loop_wall_s'), 'node_cpu_s': result.node_cpu_s}
     if client is not None:
         row['live_client'] = client.close()
         row['live_url'] = result.live_url
@@ -357,6 +359,22 @@ def _graph_run(mode: str, rate: float, duration: float, domain_id, work: str,
         row['flood_refused_foreign'] = {t: sum((inputs.get(t) or {}).get('foreign', {}).values())
                                         for t in FLOODED_TOPICS[:2]}
     return row
+
+
+def cpu_per_step(short: dict, long: dict) -> dict | None:
+    """{node: CPU us per step} of two complete lockstep runs of different lengths: the
+    difference of each node's process CPU over the difference of their steps, so start-up
+    and teardown, the same in both, drop out. None unless both runs are complete."""
+    if not (short.get('ok') and long.get('ok')) or not short.get('steps') or not long.get('steps'):
+        return None
+    steps = long['steps'] - short['steps']
+    nodes = sorted(set(short.get('node_cpu_s') or {}) & set(long.get('node_cpu_s') or {}))
+    if steps <= 0 or not nodes:
+        return None
+    return {n: 1e6 * (long['node_cpu_s'][n] - short['node_cpu_s'][n]) / steps for n in nodes}
+
+
+LOCKSTEP_SHORT_STEPS = 2000   # the shorter run of the CPU-per-step difference
 
 
 def persistent_graph(domain_id, work: str, runs: int = 5, duration: float = 0.3) -> dict:
@@ -545,8 +563,12 @@ def run_bench(lockstep_steps: int = 20000, realtime_s: float = 20.0, domain_id=N
     results['ping_pong_recorded'] = rec = fastest(rounds['recorded'])
     rec['ratio_to_ping_pong'] = rec['round_trips_per_s'] / pp['round_trips_per_s']
     with tempfile.TemporaryDirectory(prefix='smartbeam_bench_') as work:
+        short = _graph_run('lockstep', 1000.0, LOCKSTEP_SHORT_STEPS / 1000.0, domain_id, work,
+                           tag='_short')
         lock = _graph_run('lockstep', 1000.0, lockstep_steps / 1000.0, domain_id, work)
         results['lockstep'] = lock
+        lock['cpu_us_per_step'] = cpu_per_step(short, lock)
+        lock['short_run'] = {k: short.get(k) for k in ('ok', 'steps', 'node_cpu_s', 'errors')}
         if lock.get('steps_per_s'):
             lock['ratio_to_ping_pong'] = lock['steps_per_s'] / pp['round_trips_per_s']
             lock['ratio_to_recorded_ping_pong'] = lock['steps_per_s'] / rec['round_trips_per_s']
@@ -619,6 +641,9 @@ def incomplete_runs(r: dict) -> list[str]:
                                   ('realtime 1 kHz flooded', fl['flooded']),
                                   ('realtime 2 kHz', r['realtime'][1]))
            if not _complete(row)]
+    short = r['lockstep'].get('short_run')
+    if short is not None and not short.get('ok'):
+        out.append(f"lockstep's {short.get('steps') or LOCKSTEP_SHORT_STEPS}-step run (CPU per step)")
     if _complete(fl['flooded']) and not all((fl['refused_foreign'] or {}).values()):
         out.append('flood (the plant refused no foreign message: nothing flooded it)')
     out += [f'live view pair {i + 1}' for i, p in enumerate(lv['pairs'])
@@ -682,6 +707,15 @@ def format_results(r: dict) -> str:
         + (f", to the recorded ping-pong {lock.get('ratio_to_recorded_ping_pong') or nan:.2f}"
            if rec else '')
         + ('' if lock.get('ok') else ' - NOT COMPLETE'))
+    cpu = lock.get('cpu_us_per_step')
+    if cpu and lock.get('steps_per_s'):
+        step_us = 1e6 / lock['steps_per_s']
+        cpus = r['machine']['cpus']
+        lines.append(f"  CPU per lockstep step, each node's process (the {lock.get('steps')}-step run less "
+                     f"the {(lock.get('short_run') or {}).get('steps')}-step one): "
+                     + ', '.join(f'{n} {v:.0f} us' for n, v in cpu.items())
+                     + f"; {sum(cpu.values()):.0f} us in all, of the {cpus} x {step_us:.0f} us the "
+                       f"{cpus} CPUs have in a step")
     for rt in r['realtime']:
         lines.append(
             f"realtime {rt['rate_hz']:.0f} Hz for {rt['duration_s']:g} s: deadline misses "

@@ -69,6 +69,7 @@ class ExperimentResult:
     segments: list[dict] = field(default_factory=list)    # metrics between switches
     events_set: list[dict] = field(default_factory=list)  # graph: what the session set, when
     timing: dict = field(default_factory=dict)            # s per phase of a run on a graph that stays up
+    node_cpu_s: dict = field(default_factory=dict)        # graph: CPU seconds of each node's process
     # recordings.Analysis of the bag alone, as analysed for this result: a study's joint
     # analysis takes it instead of reading the bag again.
     analysis: object | None = field(default=None, repr=False)
@@ -102,6 +103,8 @@ class ExperimentResult:
             out['events_set'] = list(self.events_set)
         if self.realtime:
             out['realtime'] = self.realtime
+        if self.node_cpu_s:
+            out['node_cpu_s'] = dict(self.node_cpu_s)
         if self.logs:
             out['logs'] = self.logs
         if self.live_url:
@@ -477,6 +480,8 @@ def run_graph(cfg: RunConfig, out_dir: str, domain_id: int | None = None,
     result.wall_time_s = time.monotonic() - started
     result.steps = state['k']
     result.plant_stats = state.get('stats')
+    from .graph import node_cpu_s
+    result.node_cpu_s = node_cpu_s(graph.procs)
     if driver is not None:
         result.events_set = driver.applied
         if (result.plant_stats or {}).get('state') == 'done' and not driver.error:

@@ -83,6 +83,21 @@ def scheduling_findings(procs) -> dict[str, list[str]]:
     return {name: found for name, found in lines.items() if found}
 
 
+def node_cpu_s(procs) -> dict[str, float]:
+    """{node: CPU seconds its process used} of each process that reported it at its end (the
+    last PROCESS_CPU_LOG line of its log; a node that was killed reports nothing)."""
+    from .node_params import PROCESS_CPU_LOG
+    out = {}
+    for p in procs:
+        lines = p.log_lines(PROCESS_CPU_LOG)
+        if lines:
+            try:
+                out[p.name] = float(lines[-1][len(PROCESS_CPU_LOG):].split()[0])
+            except (ValueError, IndexError):
+                pass   # a line cut short by a crash: no number
+    return out
+
+
 class Graph:
     """A supervised set of node processes."""
 

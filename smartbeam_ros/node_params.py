@@ -39,6 +39,9 @@ FIFO_DROPPED_LOG = 'realtime: SCHED_FIFO dropped'
 # without CAP_SYS_NICE, cpu_dma_latency without write access): a warning of the run too, since
 # its timing numbers were then taken without it.
 REALTIME_NOT_APPLIED_LOG = 'realtime: not applied'
+# The last line of a node's output: the CPU time its process used (every thread, start-up
+# included, the middleware's teardown after it not), for the launcher's report.
+PROCESS_CPU_LOG = 'process cpu_s'
 # A controller or disturbance with wait_for_recorder waits at most this long, before its first
 # sample of a run, for its readers to match (less than the plant's default step_timeout, so a
 # reader that never matches shows as missing samples in the bag, not as a silent peer).

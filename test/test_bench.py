@@ -150,3 +150,21 @@ def test_the_third_process_of_the_recorded_ping_pong_takes_both_topics(ros_domai
     taken = row['taken']
     assert set(taken) == {bench.PING, bench.PONG}
     assert all(0.5 * sent <= n <= sent for n in taken.values()), taken
+
+
+def test_cpu_per_step_is_the_difference_of_two_runs_and_needs_both_complete():
+    short = {'ok': True, 'steps': 2000, 'node_cpu_s': {'plant_node': 1.5, 'controller_node': 1.2}}
+    long = {'ok': True, 'steps': 20000, 'node_cpu_s': {'plant_node': 4.8, 'controller_node': 3.0,
+                                                        'recorder_node': 2.0}}
+    per = bench.cpu_per_step(short, long)
+    # (4.8 - 1.5) s / 18,000 steps and (3.0 - 1.2) s / 18,000 steps; the recorder is in one only
+    assert per == {'controller_node': 100.0, 'plant_node': 1e6 * 3.3 / 18000}
+    assert bench.cpu_per_step(dict(short, ok=False), long) is None
+    assert bench.cpu_per_step(short, dict(long, steps=2000)) is None
+    r = results(lockstep__cpu_us_per_step=per, lockstep__short_run=short)
+    line = next(l for l in bench.format_results(r).splitlines() if 'CPU per lockstep step' in l)
+    assert line == ("  CPU per lockstep step, each node's process (the 20000-step run less the 2000-step "
+                    "one): controller_node 100 us, plant_node 183 us; 283 us in all, of the 2 x 385 us "
+                    "the 2 CPUs have in a step")
+    r = results(lockstep__cpu_us_per_step=None, lockstep__short_run=dict(short, ok=False))
+    assert "lockstep's 2000-step run (CPU per step)" in bench.incomplete_runs(r)

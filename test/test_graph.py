@@ -304,3 +304,20 @@ def test_switching_mid_run_through_the_parameter_service(tmp_path, ros_domain):
                       events={s1: {'pd.kd': [50.0]}, s2: {'controller_type': 'off'}})
     assert np.max(np.abs(state - np.hstack([oracle.q, oracle.qdot]))) <= 1e-12
     np.testing.assert_allclose(va, oracle.v_a, rtol=0, atol=1e-9)
+
+
+def test_each_nodes_cpu_time_is_reported_within_what_the_kernel_counted(tmp_path, ros_domain):
+    """node_cpu_s: each node's own account of its process's CPU; the kernel's account of
+    this process's reaped children (the same four processes, their teardown too) bounds it."""
+    import resource
+    cfg = build_run_config('pd', 'sine', duration=1.0)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    result = run_graph(cfg, str(tmp_path / 'bag'), domain_id=ros_domain)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    assert result.ok, result.errors
+    kernel = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    cpu = result.node_cpu_s
+    assert set(cpu) == {PLANT_NODE, CONTROLLER_NODE, DISTURBANCE_NODE, RECORDER_NODE}
+    assert all(s > 0.2 for s in cpu.values()), cpu   # importing rclpy alone takes that
+    assert 0.5 * kernel <= sum(cpu.values()) <= kernel, (cpu, kernel)
+    assert result.to_dict()['node_cpu_s'] == cpu
