@@ -49,9 +49,12 @@ class Proc:
     log_path: str
 
     def tail(self, n: int = 5) -> str:
+        """The last ``n`` lines of the log that say something (not the CPU report)."""
+        from .node_params import PROCESS_CPU_LOG
         try:
             with open(self.log_path, encoding='utf-8', errors='replace') as f:
-                text = f.read().strip().splitlines()
+                text = [line for line in f.read().strip().splitlines()
+                        if not line.startswith(PROCESS_CPU_LOG)]
         except OSError:
             return ''
         return ' | '.join(text[-n:])

@@ -32,6 +32,7 @@ def test_a_second_graph_on_a_domain_is_refused_and_the_first_runs_on(tmp_path, r
         lines = second.stderr.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith('smartbeam up: error: the graph did not come up'), lines
         assert 'is running in ROS domain' in lines[0] and '(pid ' in lines[0], lines
+        assert 'process cpu_s' not in lines[0]   # a node's last words, not its CPU report
         # a one-shot run on that domain: refused before it has a bag
         one_shot = subprocess.run(CLI + ['run', '--out', str(tmp_path / 'one_shot'), '--duration',
                                          '0.2'] + BASE, env=env, capture_output=True, text=True,
@@ -41,6 +42,7 @@ def test_a_second_graph_on_a_domain_is_refused_and_the_first_runs_on(tmp_path, r
             assert f'{node}: error: another /{node} is running in ROS domain {ros_domain}' \
                 in one_shot.stderr, one_shot.stderr
         assert 'no bag was written' in one_shot.stderr and not (tmp_path / 'one_shot').exists()
+        assert 'process cpu_s' not in one_shot.stderr
         # the first graph was not disturbed
         attached = subprocess.run(CLI + ['run', '--attach', '--out', str(tmp_path / 'attached'),
                                          '--json', '--controller', 'pd', '--disturbance',
