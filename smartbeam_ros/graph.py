@@ -105,7 +105,8 @@ class Graph:
     """A supervised set of node processes."""
 
     def __init__(self, env: dict[str, str], log_dir: str):
-        self.env = env
+        from .node_params import PROCESS_CPU_ENV
+        self.env = dict(env, **{PROCESS_CPU_ENV: '1'})   # node_cpu_s reads what they report
         self.log_dir = log_dir
         self.procs: list[Proc] = []
 

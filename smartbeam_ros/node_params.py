@@ -39,9 +39,12 @@ FIFO_DROPPED_LOG = 'realtime: SCHED_FIFO dropped'
 # without CAP_SYS_NICE, cpu_dma_latency without write access): a warning of the run too, since
 # its timing numbers were then taken without it.
 REALTIME_NOT_APPLIED_LOG = 'realtime: not applied'
-# The last line of a node's output: the CPU time its process used (every thread, start-up
-# included, the middleware's teardown after it not), for the launcher's report.
+# The last line of a node's output when its launcher asks for it (PROCESS_CPU_ENV set, as
+# graph.Graph does): the CPU time its process used (every thread, start-up included, the
+# middleware's teardown after it not), for the launcher's report. Not by default: under
+# `ros2 run` it would be one more line after the node's own last words.
 PROCESS_CPU_LOG = 'process cpu_s'
+PROCESS_CPU_ENV = 'SMARTBEAM_REPORT_CPU'
 # A controller or disturbance with wait_for_recorder waits at most this long, before its first
 # sample of a run, for its readers to match (less than the plant's default step_timeout, so a
 # reader that never matches shows as missing samples in the bag, not as a silent peer).

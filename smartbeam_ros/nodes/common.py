@@ -22,8 +22,8 @@ from contextlib import ExitStack, contextmanager
 from typing import Any, Callable, Mapping
 
 from ..locations import ensure_ament_prefix
-from ..node_params import (FIFO_DROPPED_LOG, PROCESS_CPU_LOG, REALTIME_NOT_APPLIED_LOG,
-                           TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL)
+from ..node_params import (FIFO_DROPPED_LOG, PROCESS_CPU_ENV, PROCESS_CPU_LOG,
+                           REALTIME_NOT_APPLIED_LOG, TEARDOWN_LIMIT_S, TEARDOWN_SIGNAL)
 from ..params import ConfigError, ParamSpec
 
 # rclpy imports are deferred to functions so `--help` stays fast and ROS-free.
@@ -250,7 +250,8 @@ def run_node(name: str, summary: str, specs_fn: Callable[[], Mapping[str, ParamS
             except Exception as exc:  # a failing close must still let the others run
                 print(f'{name}: error while closing: {one_line(exc)}', file=sys.stderr, flush=True)
                 code = code or 1
-        print(f'{PROCESS_CPU_LOG} {time.process_time():.6f}', flush=True)
+        if os.environ.get(PROCESS_CPU_ENV):
+            print(f'{PROCESS_CPU_LOG} {time.process_time():.6f}', flush=True)
         with teardown_watchdog(code):
             if node is not None:
                 try:
