@@ -107,6 +107,11 @@ def taker_main() -> int:
     subs = [node.create_subscription(Float64MultiArray, t, taker(t), qos, raw=True)
             for t in (PING, PONG)]
     with FastSpinner(node, subs) as spinner:
+        # The ping side starts only once both topics' publishers are matched here: before, the
+        # pongs of a short run all went by (one test round took 488 pings and no pong).
+        while not stop and rclpy.ok() and not all(s.get_publisher_count() for s in subs):
+            spinner.spin_once(0.01)
+        print('ready', flush=True)
         while not stop and rclpy.ok():
             spinner.spin_once(0.1)
             time.sleep(0.002)
@@ -151,6 +156,12 @@ def ping_pong(n: int = 5000, env=None, path: str = 'waitset', taker: bool = Fals
         while (pub.get_subscription_count() < readers or node.count_publishers(PONG) < 1
                or node.count_subscribers(PONG) < readers) and time.monotonic() < deadline:
             spin_once(0.05)
+        if third is not None:
+            import select
+            ready = select.select([third.stdout], [], [], max(deadline - time.monotonic(), 0.1))[0]
+            if not ready or third.stdout.readline().strip() != 'ready':
+                raise RuntimeError(f'ping-pong ({path}, recorded): the third process did not match '
+                                   'both topics within 30 s')
         msg = Float64MultiArray(data=[1.0, 2.0])
         rtt = np.zeros(n)
         # warm-up round trips are not counted
@@ -158,10 +169,18 @@ def ping_pong(n: int = 5000, env=None, path: str = 'waitset', taker: bool = Fals
             start = time.perf_counter_ns()
             before = len(got)
             pub.publish(msg)
+            # The counts above can be met by the endpoints of a round's processes just gone
+            # (discovery forgets them late): until the echo answers, a ping lost to a pong
+            # sent before it matched is sent again. The warm-up round trips are not counted.
+            resend_ns = start + 200_000_000 if i == -200 else None
             while len(got) == before:
-                spin_once(1.0)
-                if time.perf_counter_ns() - start > 5e9:
+                spin_once(0.05 if resend_ns else 1.0)
+                now = time.perf_counter_ns()
+                if now - start > 5e9:
                     raise RuntimeError(f'ping-pong ({path}): echo did not answer within 5 s')
+                if resend_ns and now > resend_ns:
+                    pub.publish(msg)
+                    resend_ns = now + 200_000_000
             if i == 0:
                 t0 = start
             if i >= 0:

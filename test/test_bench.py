@@ -146,10 +146,10 @@ def test_the_third_process_of_the_recorded_ping_pong_takes_both_topics(ros_domai
     from smartbeam_ros.graph import ros_env
     env = ros_env(ros_domain)
     row = bench.ping_pong(300, env, 'waitset', taker=True)
-    sent = 300 + 200   # with the warm-up round trips
+    sent = 300 + 200   # with the warm-up round trips (the first one sent again while unanswered)
     taken = row['taken']
     assert set(taken) == {bench.PING, bench.PONG}
-    assert all(0.5 * sent <= n <= sent for n in taken.values()), taken
+    assert all(0.5 * sent <= n <= sent + 25 for n in taken.values()), taken   # both, from the start
 
 
 def test_cpu_per_step_is_the_difference_of_two_runs_and_needs_both_complete():
