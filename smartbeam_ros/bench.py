@@ -191,7 +191,10 @@ def ping_pong(n: int = 5000, env=None, path: str = 'waitset', taker: bool = Fals
         if third is not None:
             _end(third, 5)
             out = third.stdout.read().strip().splitlines()
-            taken = json.loads(out[-1]) if out else {}
+            try:
+                taken = json.loads(out[-1]) if out else {}
+            except ValueError:
+                taken = {}   # killed before it could say (its last line is 'ready')
             row['taken'] = taken
             if not (taken.get(PING) and taken.get(PONG)):
                 raise RuntimeError(f'ping-pong ({path}, recorded): the third process took '
