@@ -142,7 +142,7 @@ def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_doma
     qos = data_qos(1000)
     act = tester.create_publisher(Float64MultiArray, '/beam/actuator_voltage', qos)
     dist = tester.create_publisher(Float64MultiArray, '/beam/disturbance', qos)
-    late, sent, sensor_at = {}, {}, {}
+    late, sent, sent_from, sensor_at = {}, {}, {}, {}
     running, slack = [], []
     from std_msgs.msg import String
     from smartbeam_ros.qos import latched_qos
@@ -160,6 +160,7 @@ def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_doma
         elif 600 <= k < 650:
             late[k] = run
         else:
+            sent_from[k] = time.time_ns()   # the command leaves between these two readings
             act.publish(tagged([0.0, 0.0], k, run))
             sent[k] = time.time_ns()
         for j in [j for j in late if j <= k - 5]:
@@ -177,11 +178,13 @@ def test_realtime_statistics_against_the_commands_the_test_sent(tester, ros_doma
     rt = json.loads(next(line for line in out.splitlines() if line.startswith('stats '))[6:])['realtime']
     assert rt['steps'] == 1000
     # An independent count from the tester's own timestamps: sample k is certainly missed when
-    # its command went out after the plant published sample k + 1 (or never went out), and
-    # possibly missed when it went out less than 2 ms before (delivery takes time).
-    certain = sum(1 for k in range(999) if k not in sent or sent[k] > sensor_at.get(k + 1, 0))
-    maybe = sum(1 for k in range(999) if k in sent and sensor_at.get(k + 1, 0) - 2_000_000 < sent[k]
-                <= sensor_at.get(k + 1, 0))
+    # its command began to go out after the plant published sample k + 1 (or never went out),
+    # and possibly missed when its publish ended less than 2 ms before that or later (delivery
+    # takes time; on a loaded machine a publish call itself can outlast a period: a CI run
+    # counted 920 certain misses from the end of the call, where the plant had 905).
+    certain = sum(1 for k in range(999) if k not in sent or sent_from[k] > sensor_at.get(k + 1, 0))
+    maybe = sum(1 for k in range(999) if k in sent and sent_from[k] <= sensor_at.get(k + 1, 0)
+                and sent[k] > sensor_at.get(k + 1, 0) - 2_000_000)
     assert certain >= 150  # the gap and the late ones, as designed
     assert certain <= rt['deadline_misses'] <= certain + maybe + 1, (rt, certain, maybe)
     # Late (older than max_command_age when the plant takes it): the 50 held back, and on a
