@@ -88,17 +88,16 @@ def taker_main() -> int:
     takes its topics, and does nothing else (it writes no bag): any recorder costs the loop at
     least this much. Prints how many messages it took of each topic when stopped."""
     import rclpy
-    from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64MultiArray
     from .nodes.common import FastSpinner
+    from .qos import data_qos
     rclpy.init(signal_handler_options=rclpy.signals.SignalHandlerOptions.NO)
     stop = []
     signal.signal(signal.SIGTERM, lambda *_: stop.append(1))
     node = rclpy.create_node('smartbeam_bench_taker')
     taken = {PING: 0, PONG: 0}
-    # deep enough for a batch: a reliable writer with keep-last 10 never waits for it
-    qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
-                     history=HistoryPolicy.KEEP_LAST)
+    # the recorder's real-time profile (reliable, keep-last): deep enough for a batch
+    qos = data_qos(1000)
 
     def taker(topic):
         def take(raw):

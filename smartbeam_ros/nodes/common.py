@@ -63,7 +63,7 @@ def steady_clock():
 # kernel kills it at the hard limit. A healthy loop blocks at every sample, far below both.
 RT_RUNAWAY_SOFT_US = 500_000
 RT_RUNAWAY_HARD_US = 3_000_000
-FIFO_DROPPED: list[str] = []      # why SCHED_FIFO was given up during this process's life
+FIFO_DROPPED: list[str] = []      # the line saying why SCHED_FIFO was given up in this process's life
 NOT_APPLIED: list[str] = []       # the realtime_priority this process was given and never got
 
 
@@ -137,11 +137,11 @@ def _drop_fifo(node) -> None:
         reason = (f'a thread ran {RT_RUNAWAY_SOFT_US / 1e6:g} s without blocking (the loop cannot '
                   'keep up with its rate on this machine); the node runs on with normal scheduling '
                   'so the rest of the machine runs')
-        FIFO_DROPPED.append(reason)
+        FIFO_DROPPED.append(f'{FIFO_DROPPED_LOG}: {reason}')
         try:
-            node.get_logger().error(f'{FIFO_DROPPED_LOG}: {reason}')
+            node.get_logger().error(FIFO_DROPPED[0])
         except Exception:
-            pass   # the node is being destroyed: the reason stays in FIFO_DROPPED
+            pass   # the node is being destroyed: the line stays in FIFO_DROPPED
 
 
 def remind_scheduling(node) -> None:
@@ -151,8 +151,8 @@ def remind_scheduling(node) -> None:
     the line of the node's start is gone by then."""
     for line in NOT_APPLIED:
         node.get_logger().warning(line)
-    if FIFO_DROPPED:
-        node.get_logger().error(f'{FIFO_DROPPED_LOG}: {FIFO_DROPPED[0]}')
+    for line in FIFO_DROPPED:
+        node.get_logger().error(line)
 
 
 class CpuWakeupLatency:
